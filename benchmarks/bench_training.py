@@ -1,8 +1,10 @@
 """Training throughput: scenes per second of teacher and student training steps.
 
 A step is what ``hltp train`` runs per batch: the model's forward and backward pass, the
-losses, Adam with gradient clipping and the schedule; the student's step also runs the frozen
-teacher (no_grad) and the distillation + KDM terms. Timed inside Lightning from
+losses, Adam with gradient clipping and the schedule; the student's step also takes the frozen
+teacher's outputs (looked up when precomputed, the default; run on the batch with
+``distill.teacher_outputs=online``, timed too for the ratio) and the distillation + KDM terms.
+The CS-LSTM and MHA-LSTM baselines train like the teacher. Timed inside Lightning from
 ``on_train_batch_start`` to ``on_train_batch_end`` (data loading excluded), after warm-up
 steps; the data-loading rate of the same batches is printed beside it.
 
@@ -68,8 +70,9 @@ def simulated_cache(root: Path, minutes: float) -> Path:
     return cache
 
 
-def time_steps(kind: str, cache: Path, teacher: Path | None, batch: int, warmup: int, steps: int) -> list[float]:
-    overrides = [
+def time_steps(kind: str, cache: Path, teacher: Path | None, batch: int, warmup: int, steps: int,
+               extra: tuple[str, ...] = ()) -> list[float]:
+    overrides = [*extra,
         f"data.batch_size={batch}", "trainer.accelerator=cpu", "trainer.progress_bar=false",
         "trainer.limit_val_batches=0", "loss.pretrain_epochs=0", "trainer.log_every_n_steps=1000",
         f"trainer.max_steps={warmup + steps}", "trainer.epochs=1000",
@@ -138,12 +141,23 @@ def main() -> None:
         print(f"torch {torch.__version__}, {args.threads} thread(s), batch {args.batch}, "
               f"{args.steps} timed steps after {args.warmup} warm-up; {samples:,} training scenes")
         print(f"data loading: {loading_rate(cache, args.batch, 10):,.0f} scenes/s")
-        for kind in ("teacher", "student", "student-s"):
-            times = time_steps(kind, cache, None if kind == "teacher" else teacher,
-                               args.batch, args.warmup, args.steps)
+        runs = [("teacher", "teacher", ())]
+        for kind in ("student", "student-s", "cs-lstm", "mha-lstm"):
+            runs.append((kind, kind, ()))
+            if kind.startswith("student"):
+                runs.append((kind, f"{kind} (online teacher)", ("distill.teacher_outputs=online",)))
+        rates = {}
+        for kind, label, extra in runs:
+            times = time_steps(kind, cache, teacher if kind.startswith("student") else None,
+                               args.batch, args.warmup, args.steps, extra)
             median = statistics.median(times)
-            print(f"{kind:9s} step: median {median * 1e3:8.1f} ms  ->  {args.batch / median:8.1f} scenes/s "
+            rates[label] = args.batch / median
+            print(f"{label:28s} step: median {median * 1e3:8.1f} ms  ->  {rates[label]:8.1f} scenes/s "
                   f"(min {min(times) * 1e3:.1f} ms, max {max(times) * 1e3:.1f} ms)")
+        for kind in ("student", "student-s"):
+            print(f"{kind}: precomputed teacher outputs train {rates[kind] / rates[kind + ' (online teacher)']:.1f}x "
+                  "as many scenes/s as running the teacher on every batch (the outputs are computed "
+                  "once per teacher before the first epoch, not timed here)")
         forward = statistics.median(teacher_forward_times(teacher_model, cache, args.batch, args.steps))
         print(f"of which the frozen teacher's forward (no_grad) in a student step: {forward * 1e3:.1f} ms")
 

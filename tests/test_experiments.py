@@ -33,6 +33,9 @@ def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("experiments")
 
 
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
 def run_quick(name: str, cache: Path, out: Path) -> int:
     return main(["experiment", name, "--data", str(cache), "--out", str(out), "--quick",
                  "--seeds", "0", "--accelerator", "cpu"])
@@ -73,6 +76,7 @@ def test_overall_then_protocols_reuse_the_trained_runs(cache: Path, out: Path, c
     _, params = read_table(out / "overall_2.csv")
     counts = dict(zip(params["kind"], params["parameters_mean"]))
     assert counts["cv"] == 0 and counts["cs-lstm"] > 100_000 and counts["student-s"] < counts["student"]
+    assert (out / "overall.png").read_bytes()[:8] == PNG
     md = (out / "overall.md").read_text()
     assert "Table II" in md and "Table III" in md and "| Constant velocity |" in md
     done = sorted(out.glob(f"runs/*/*/{DONE_NAME}"))
@@ -110,6 +114,7 @@ def test_missing_reuses_overall_runs_and_writes_every_test_set(cache: Path, out:
     head, frame = read_table(out / "missing.csv")
     check_head(head, "missing")
     assert len(frame) == 6 * len(OVERALL)
+    assert (out / "missing.png").read_bytes()[:8] == PNG
     assert frame["test set"].tolist()[:6] == ["complete", "3-10", "4-11", "5-12", "6-13", "7-14"]
     check_rmse_columns(frame)
     # constant velocity reads steps 15 and 16 only: the sets 3-10 .. 7-14 leave them alone
@@ -124,6 +129,7 @@ def test_components_quick(cache: Path, tmp_path: Path) -> None:
     check_head(head, "components")
     assert frame["method"].iloc[0].startswith("G:")
     assert [m[0] for m in frame["method"]] == ["G", "A", "B", "C", "D", "E", "F"]
+    assert (tmp_path / "components.png").read_bytes()[:8] == PNG
     check_rmse_columns(frame)
     teachers = sorted(p.name for p in (tmp_path / "runs").iterdir() if p.name.startswith("teacher"))
     assert teachers == ["teacher", "teacher-B", "teacher-C"]
@@ -177,6 +183,18 @@ def test_schedule_scales_epochs_and_phases() -> None:
     teacher = Schedule(epochs=8, teacher_epochs=12).overrides("teacher")
     assert "trainer.epochs=12" in teacher and "optim.restart_epochs=3" in teacher
     assert not any(o.startswith("trainer.epochs") for o in Schedule().overrides("cs-lstm"))
+    halves = Schedule(epochs=4, teacher_epochs=2, teacher_fraction=0.5)
+    assert "trainer.limit_train_batches=0.5" in halves.overrides("teacher")
+    assert "loss.pretrain_epochs=1" in halves.overrides("teacher")  # one half MSE, one half NLL
+    assert not any(o.startswith("trainer.limit_train") for o in halves.overrides("student"))
+
+
+def test_training_order_is_teachers_then_students_then_the_rest() -> None:
+    from hltp.experiments.runner import training_order
+
+    names = [v.name for v in training_order(with_teachers(OVERALL))]
+    assert names[0] == "teacher" and set(names[1:3]) == {"student", "student-s"}
+    assert names[3:] == ["cv", "cv-kalman", "cs-lstm", "mha-lstm"]
 
 
 def test_with_teachers_puts_each_teacher_first_once() -> None:
@@ -228,22 +246,32 @@ def test_unknown_split_is_refused(cache: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_observation_quick_trains_one_student_per_history_length(cache: Path, tmp_path: Path) -> None:
+def test_observation_quick_trains_one_student_per_history_length_and_window(cache: Path, tmp_path: Path) -> None:
+    from hltp.inference.predictor import view_for_model
     from hltp.training.checkpoint import load_model
 
     assert run_quick("observation", cache, tmp_path) == 0
     head, frame = read_table(tmp_path / "observation.csv")
     check_head(head, "observation")
-    assert frame["T_obs"].tolist() == [4, 6, 8, 10, 12, 16]
-    np.testing.assert_allclose(frame["history (s)"], [0.6, 1.0, 1.4, 1.8, 2.2, 3.0])
+    assert frame["T_obs"].tolist() == [4, 6, 8, 10, 12, 16] * 2
+    assert frame["window"].tolist() == ["recent"] * 6 + ["initial"] * 6
+    assert (tmp_path / "observation.png").read_bytes()[:8] == PNG
+    np.testing.assert_allclose(frame["history (s)"], [0.6, 1.0, 1.4, 1.8, 2.2, 3.0] * 2)
     check_rmse_columns(frame)
-    steps = sorted(load_model(p).history_steps for p in tmp_path.glob("runs/student*/*/best.safetensors"))
-    assert steps == [4, 6, 8, 10, 12, 16]
+    # T_obs = 16 is the whole window: one model for both rows
+    assert frame.iloc[5, 3:].tolist() == frame.iloc[11, 3:].tolist()
+    views = []
+    for path in tmp_path.glob("runs/student*/*/best.safetensors"):
+        loaded = load_model(path)
+        views.append((view_for_model(loaded.history_steps, loaded.meta).window, loaded.history_steps))
+    assert sorted(views) == sorted([("recent", t) for t in (4, 6, 8, 10, 12, 16)]
+                                   + [("initial", t) for t in (4, 6, 8, 10, 12)])
 
 
 @pytest.mark.slow
 def test_swa_quick_writes_both_tables_with_equal_window_counts(cache: Path, tmp_path: Path) -> None:
     assert run_quick("swa", cache, tmp_path) == 0
+    assert (tmp_path / "swa.png").read_bytes()[:8] == PNG
     for name, column, expected in [
         ("swa.csv", "strides (x / y)", ["4 / 4", "4 / 6", "4 / 8", "4 / 12", "8 / 12"]),
         ("swa_2.csv", "window (l x d)", ["8 x 12", "12 x 18", "16 x 24", "20 x 30", "24 x 36"]),

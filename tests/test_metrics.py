@@ -278,3 +278,26 @@ def test_parse_modes(text: str, expected: tuple[str, ...]) -> None:
 def test_parse_modes_rejects_unknown() -> None:
     with pytest.raises(ConfigError, match="unknown evaluation mode"):
         parse_modes("best-of-6")
+
+
+@pytest.mark.parametrize(("axis", "expected"), [(None, 5.0), (0, 3.0), (1, 4.0)])
+def test_rmse_by_axis_by_hand(axis: int | None, expected: float) -> None:
+    # a 3 m lateral and 4 m longitudinal miss: 5 m Euclidean, 3 m and 4 m by axis
+    metric = M.HorizonRMSE(num_steps=1, axis=axis)
+    metric.update(torch.tensor([[[3.0, 4.0]]]), torch.zeros(1, 1, 2), torch.ones(1, 1, dtype=torch.bool))
+    assert metric.compute().item() == pytest.approx(expected)
+
+
+def test_rmse_axes_add_up_in_squares() -> None:
+    g = torch.Generator().manual_seed(0)
+    pred, future = torch.randn(7, 4, 2, generator=g), torch.randn(7, 4, 2, generator=g)
+    mask = torch.rand(7, 4, generator=g) > 0.3
+    total, lat, lon = (M.HorizonRMSE(4, axis=a) for a in (None, 0, 1))
+    for metric in (total, lat, lon):
+        metric.update(pred, future, mask)
+    torch.testing.assert_close(lat.compute() ** 2 + lon.compute() ** 2, total.compute() ** 2)
+
+
+def test_rmse_axis_must_be_lateral_or_longitudinal() -> None:
+    with pytest.raises(ValueError, match="axis"):
+        M.HorizonRMSE(num_steps=1, axis=2)

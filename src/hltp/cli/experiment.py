@@ -32,6 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
     parser.add_argument("--epochs", type=int, help="epochs of every trained model (default: 16)")
     parser.add_argument("--teacher-epochs", type=int, help="epochs of the teachers (default: --epochs)")
+    parser.add_argument("--teacher-fraction", type=float, metavar="F",
+                        help="share of each teacher epoch trained, 0 < F <= 1 (default 1)")
     parser.add_argument("--quick", action="store_true",
                         help="smoke run: a few batches of a small model (numbers meaningless)")
     parser.add_argument("--accelerator", choices=("cpu", "gpu", "auto"), default="auto")
@@ -61,13 +63,16 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, flag)
         if value is not None and value < 1:
             raise ConfigError(f"--{flag.replace('_', '-')}: must be >= 1, got {value}")
+    if args.teacher_fraction is not None and not 0.0 < args.teacher_fraction <= 1.0:
+        raise ConfigError(f"--teacher-fraction: must be in (0, 1], got {args.teacher_fraction}")
     schedule = Schedule(quick=args.quick, epochs=args.epochs, teacher_epochs=args.teacher_epochs,
-                        accelerator=args.accelerator)
+                        teacher_fraction=args.teacher_fraction, accelerator=args.accelerator)
     command = shlex.join(
         ["hltp", "experiment", args.name, "--data", str(args.data), "--out", str(args.out), "--seeds", args.seeds]
         + (["--quick"] if args.quick else [])
         + (["--epochs", str(args.epochs)] if args.epochs else [])
         + (["--teacher-epochs", str(args.teacher_epochs)] if args.teacher_epochs else [])
+        + (["--teacher-fraction", f"{args.teacher_fraction:g}"] if args.teacher_fraction else [])
     )
     written = run_experiment(args.name, data=args.data, out=args.out, seeds=parse_seeds(args.seeds),
                              schedule=schedule, command=command, split=args.split)

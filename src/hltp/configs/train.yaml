@@ -15,6 +15,7 @@ data:
   history_steps: 16    # teacher view, 3 s at 5 Hz; the student uses the most recent 8
   future_steps: 25     # 5 s at 5 Hz
   rate_hz: 5.0
+  window: recent       # recent | initial (students only: the oldest history_steps of the 3 s)
   num_workers: 0
   train_split: train
   val_split: val
@@ -42,6 +43,7 @@ distill:               # student only
   alpha: 0.5           # ratio alpha; terms scaled by 2 alpha T^2 (= T^2 here)
   modulation: kdm      # kdm | fixed (ablation F)
   init_log_sigma: 0.0
+  teacher_outputs: precomputed   # precomputed (once, kept beside the teacher) | online (every batch)
 
 trainer:
   epochs: 16

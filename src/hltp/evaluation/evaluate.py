@@ -164,6 +164,8 @@ class ModeFigures:
         rmse_avg_m: mean of ``rmse_m`` (the paper's AVG column).
         nll: mean NLL (nats, density per m^2) of the selected mode's Gaussian at each horizon.
         rmse_all_steps_m: RMSE (m) at every future step 1..F.
+        rmse_lateral_m, rmse_longitudinal_m: RMSE (m) of the lateral (x) and the longitudinal
+            (y) error alone at each horizon (their squares add up to ``rmse_m``'s).
     """
 
     mode: str
@@ -173,6 +175,8 @@ class ModeFigures:
     rmse_avg_m: float
     nll: list[float]
     rmse_all_steps_m: list[float]
+    rmse_lateral_m: list[float] = field(default_factory=list)
+    rmse_longitudinal_m: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -244,6 +248,7 @@ class _Accumulators:
 
     def __init__(self, future_steps: int, modes: Sequence[str], miss_threshold_m: float, with_maneuvers: bool) -> None:
         self.rmse = {m: HorizonRMSE(future_steps) for m in modes}
+        self.rmse_axes = {m: (HorizonRMSE(future_steps, axis=0), HorizonRMSE(future_steps, axis=1)) for m in modes}
         self.nll = {m: GaussianNLL(future_steps) for m in modes}
         self.mixture = MixtureNLL(future_steps)
         self.min_ade, self.min_fde = MinADE(), MinFDE()
@@ -254,6 +259,7 @@ class _Accumulators:
     def to(self, device: str | torch.device) -> None:
         """Keep every metric's state on ``device`` (where the model runs)."""
         metrics = [*self.rmse.values(), *self.nll.values(), self.mixture, self.min_ade, self.min_fde, self.miss]
+        metrics += [axis for pair in self.rmse_axes.values() for axis in pair]
         for metric in [*metrics, self.maneuvers]:
             if metric is not None:
                 metric.to(device)
@@ -263,6 +269,8 @@ class _Accumulators:
         for mode in self.rmse:
             track = pred.select(select_modes(pred, batch, mode))  # (B, F, 5)
             self.rmse[mode].update(track[..., :2], future, mask)
+            for axis in self.rmse_axes[mode]:
+                axis.update(track[..., :2], future, mask)
             self.nll[mode].update(track, future, mask)
         self.mixture.update(pred.trajectories, pred.mode_log_probs, future, mask)
         for metric in (self.min_ade, self.min_fde, self.miss):
@@ -357,6 +365,8 @@ def evaluate(
             rmse_avg_m=float(sum(rmse_h) / len(rmse_h)),
             nll=acc.nll[mode].compute().cpu()[at].tolist(),
             rmse_all_steps_m=rmse_all.tolist(),
+            rmse_lateral_m=acc.rmse_axes[mode][0].compute().cpu()[at].tolist(),
+            rmse_longitudinal_m=acc.rmse_axes[mode][1].compute().cpu()[at].tolist(),
         )
     return EvaluationResult(
         model=model_name,

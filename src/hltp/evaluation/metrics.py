@@ -212,10 +212,25 @@ class HorizonRMSE(_StepMean):
     """RMSE (m) per future step over everything seen: ``compute() -> (F,)`` float64.
 
     ``update(pred_xy (B, F, 2), future (B, F, 2), mask (B, F))``.
+
+    Args:
+        num_steps: F.
+        axis: None for the Euclidean error (the benchmark's RMSE), 0 for the lateral (x) and 1
+            for the longitudinal (y) component alone; the squares of the two components add
+            up to the Euclidean one's.
     """
 
+    def __init__(self, num_steps: int, axis: int | None = None, **kwargs) -> None:  # noqa: ANN003
+        super().__init__(num_steps, **kwargs)
+        if axis not in (None, 0, 1):
+            raise ValueError(f"axis must be None, 0 (lateral) or 1 (longitudinal), got {axis!r}")
+        self.axis = axis
+
     def update(self, pred_xy: torch.Tensor, future: torch.Tensor, mask: torch.Tensor) -> None:
-        self._add(squared_errors(pred_xy.double(), future.double()), mask)
+        if self.axis is None:
+            self._add(squared_errors(pred_xy.double(), future.double()), mask)
+        else:
+            self._add((pred_xy[..., self.axis].double() - future[..., self.axis].double()) ** 2, mask)
 
     def compute(self) -> torch.Tensor:
         return self._mean().sqrt()

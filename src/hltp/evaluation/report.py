@@ -80,6 +80,10 @@ def format_details(result: EvaluationResult) -> str:
     ]
     for (name, _), row in zip(nll_rows, cells, strict=True):
         lines.append(f"  {name:<{label_width}}  " + "  ".join(c.rjust(width) for c in row))
+    for mode, fig in result.modes.items():
+        if fig.rmse_lateral_m:
+            lines.append(f"  RMSE by axis, {mode} (m): lateral " + " / ".join(_num(v) for v in fig.rmse_lateral_m)
+                         + ", longitudinal " + " / ".join(_num(v) for v in fig.rmse_longitudinal_m))
     lines.append(
         f"  minADE {_num(result.min_ade_m)} m, minFDE {_num(result.min_fde_m)} m over {result.num_modes} mode(s); "
         f"miss rate (minFDE > {result.miss_threshold_m:g} m) {_num(100 * result.miss_rate, 1)} %"

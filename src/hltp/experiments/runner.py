@@ -18,12 +18,14 @@ from hltp import __version__
 from hltp.errors import ConfigError
 from hltp.evaluation.evaluate import DEFAULT_HORIZONS_S, EvaluationResult, evaluate, load_model_under_test
 from hltp.evaluation.modes import BEST_OF_9, EVALUATION_MODES, MODE_LABELS, MOST_LIKELY, ORACLE
+from hltp.experiments import figures
 from hltp.experiments.runs import Schedule, TrainedRun, train_or_reuse
 from hltp.experiments.specs import (
     COMPONENTS,
     MISSING_MODELS,
     MISSING_SETS,
     OBSERVATION,
+    OBSERVATION_INITIAL,
     OBSERVATION_STEPS,
     OVERALL,
     SWA_SIZE_NAMES,
@@ -70,14 +72,25 @@ Runs = dict[tuple[str, int], TrainedRun | None]
 """(variant name, seed) -> its trained run (None: evaluated as built)."""
 
 
+def training_order(variants: Sequence[Variant]) -> list[Variant]:
+    """Teachers first, then the students distilled from them, then everything else (stable)."""
+    rank = {"teacher": 0, "student": 1, "student-s": 1}
+    return sorted(variants, key=lambda v: rank.get(v.kind, 2))
+
+
 def train_variants(ctx: Context, names: Sequence[str]) -> Runs:
-    """Every variant of ``names`` (and the teachers they need) for every seed, teachers first."""
+    """Every variant of ``names`` (and the teachers they need) for every seed: seed by seed, so
+    an interrupted experiment has whole seeds done; within a seed teachers first, then their
+    students, then the baselines."""
     runs: Runs = {}
     summary = ctx.cache.summary
-    for variant in with_teachers(tuple(names)):
-        for seed in ctx.seeds if variant.trainable else (0,):
+    variants = training_order(with_teachers(tuple(names)))
+    for variant in variants:
+        if not variant.trainable:
+            runs[(variant.name, 0)] = None
+    for seed in ctx.seeds:
+        for variant in variants:
             if not variant.trainable:
-                runs[(variant.name, seed)] = None
                 continue
             teacher = runs[(variant.teacher, seed)] if variant.teacher else None
             runs[(variant.name, seed)] = train_or_reuse(
@@ -149,6 +162,8 @@ def head(ctx: Context, mode_text: str) -> dict[str, str]:
         schedule += f", {s.epochs} epochs"
     if s.teacher_epochs is not None:
         schedule += f", teacher {s.teacher_epochs} epochs"
+    if s.teacher_fraction is not None:
+        schedule += f" of {s.teacher_fraction:g} of the training split each"
     return {
         "command": ctx.command,
         "seeds": ", ".join(map(str, ctx.seeds)) + " (models without parameters: evaluated once)",
@@ -188,7 +203,8 @@ def overall(ctx: Context) -> list[Path]:
         under = load_model_under_test(checkpoint=run.checkpoint if run else None,
                                       baseline=None if run else variant.kind, cache=ctx.cache)
         params.add([variant.label, variant.kind], [[count_parameters(under.model)]])
-    return write_tables(ctx.out / "overall", head(ctx, MODE_LABELS[MOST_LIKELY]), [rmse, params])
+    written = write_tables(ctx.out / "overall", head(ctx, MODE_LABELS[MOST_LIKELY]), [rmse, params])
+    return written + [figures.horizon_lines(rmse, ctx.out / "overall.png")]
 
 
 def components(ctx: Context) -> list[Path]:
@@ -201,7 +217,8 @@ def components(ctx: Context) -> list[Path]:
         table.add([label], [rmse_row(r) for r in _results(ctx, runs, name)])
     notes = ("B and C remove teacher components: their students distil from a teacher trained "
              "with the same ablation. F replaces KDM by fixed unit weights.")
-    return write_tables(ctx.out / "components", head(ctx, MODE_LABELS[MOST_LIKELY]), [table], notes)
+    written = write_tables(ctx.out / "components", head(ctx, MODE_LABELS[MOST_LIKELY]), [table], notes)
+    return written + [figures.horizon_bars([table], ctx.out / "components.png")]
 
 
 def protocols(ctx: Context) -> list[Path]:
@@ -235,25 +252,33 @@ def missing(ctx: Context) -> list[Path]:
              "removed from every vehicle and refilled by linear interpolation between steps a-1 "
              "and b+1. Models reading fewer steps (the students: 8) take the most recent ones of "
              "the refilled history.")
-    return write_tables(ctx.out / "missing", head(ctx, MODE_LABELS[MOST_LIKELY]), [table], notes)
+    written = write_tables(ctx.out / "missing", head(ctx, MODE_LABELS[MOST_LIKELY]), [table], notes)
+    return written + [figures.column_lines(table, ctx.out / "missing.png", x_key="test set",
+                                           series_key="model", value_columns=["AVG", "5 s"])]
 
 
 def observation(ctx: Context) -> list[Path]:
-    """Table IV c, recent window: the student trained and tested on its T_obs most recent
-    history steps, T_obs = 4, 6, 8, 10, 12, 16 (one model per T_obs, the teacher shared).
-
-    The initial-window half of the paper's table needs training on the T_obs *oldest* steps,
-    which the training data module does not offer yet (docs/experiments.md)."""
-    runs = train_variants(ctx, OBSERVATION)
-    table = Table("RMSE per horizon by observed history steps, recent window, most likely mode "
+    """Table IV c: the student trained and tested on T_obs = 4, 6, 8, 10, 12, 16 history steps,
+    the most recent ones (ending now) and the initial ones (starting 3 s before now); one model
+    per T_obs and window, the teacher shared."""
+    runs = train_variants(ctx, OBSERVATION + OBSERVATION_INITIAL)
+    table = Table("RMSE per horizon by observed history steps and window, most likely mode "
                   "(Table IV c)", ["T_obs", "history (s)", "window"], RMSE_COLUMNS, unit="m")
     rate = ctx.cache.protocol.sample_rate_hz
-    for steps, name in zip(OBSERVATION_STEPS, OBSERVATION):
-        table.add([str(steps), f"{(steps - 1) / rate:g}", "recent"], [rmse_row(r) for r in _results(ctx, runs, name)])
-    notes = ("Each T_obs is its own student (history_steps = T_obs; SWA window 2 T_obs x 24 with "
-             "strides T_obs/2 x 6, so z_x = z_y = 5 as in the default 8-step student), distilled "
-             "from the same teacher. A history of T steps spans (T - 1) / 5 Hz seconds.")
-    return write_tables(ctx.out / "observation", head(ctx, MODE_LABELS[MOST_LIKELY]), [table], notes)
+    for window, names in (("recent", OBSERVATION), ("initial", OBSERVATION_INITIAL)):
+        for steps, name in zip(OBSERVATION_STEPS, names):
+            table.add([str(steps), f"{(steps - 1) / rate:g}", window],
+                      [rmse_row(r) for r in _results(ctx, runs, name)])
+    notes = ("Each T_obs and window is its own student (history_steps = T_obs; SWA window "
+             "2 T_obs x 24 with strides T_obs/2 x 6, so z_x = z_y = 5 as in the default 8-step "
+             "student), distilled from the same teacher (which reads its recent 16 steps: its "
+             "outputs are precomputed). A history of T steps spans (T - 1) / 5 Hz seconds; the "
+             "initial window of T steps ends (16 - T) / 5 Hz seconds before now, and positions "
+             "stay relative to the target now. T_obs = 16 is the whole window, the same model "
+             "in both rows.")
+    written = write_tables(ctx.out / "observation", head(ctx, MODE_LABELS[MOST_LIKELY]), [table], notes)
+    return written + [figures.column_lines(table, ctx.out / "observation.png", x_key="T_obs",
+                                           series_key="window", value_columns=["AVG", "5 s"])]
 
 
 def _swa_table(ctx: Context, runs: Runs, title: str, names: Sequence[str]) -> Table:
@@ -278,7 +303,8 @@ def swa(ctx: Context) -> list[Path]:
              "x values (window 32, stride_x 8 or 16) refer to the teacher's 64-row map and are "
              "halved here; its table also breaks its own condition z_x = z_y for most columns, so "
              "each variant's window height l is chosen to keep z_x = z_y (docs/experiments.md).")
-    return write_tables(ctx.out / "swa", head(ctx, MODE_LABELS[MOST_LIKELY]), tables, notes)
+    written = write_tables(ctx.out / "swa", head(ctx, MODE_LABELS[MOST_LIKELY]), tables, notes)
+    return written + [figures.horizon_bars(tables, ctx.out / "swa.png")]
 
 
 EXPERIMENTS: dict[str, Callable[[Context], list[Path]]] = {

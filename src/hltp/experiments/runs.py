@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from hltp.experiments.specs import Variant
+from hltp.samples.cache import data_identity
 from hltp.io import write_text
 
 DONE_NAME = "experiment-run.json"
@@ -54,12 +55,16 @@ class Schedule:
         quick: the smoke-run settings (:data:`QUICK_OVERRIDES`).
         epochs: epochs of every trained model (None: the config's 16).
         teacher_epochs: epochs of the teachers (None: ``epochs``).
+        teacher_fraction: share of each teacher epoch trained (``trainer.limit_train_batches``;
+            None: all of it). Two half epochs give the teacher both phases (MSE, then NLL) for
+            the cost of one epoch.
         accelerator: ``cpu``, ``gpu`` or ``auto``.
     """
 
     quick: bool = False
     epochs: int | None = None
     teacher_epochs: int | None = None
+    teacher_fraction: float | None = None
     accelerator: str = "auto"
 
     def overrides(self, kind: str) -> list[str]:
@@ -72,6 +77,8 @@ class Schedule:
         if epochs is not None:
             phase = max(1, epochs // 4)
             out += [f"trainer.epochs={epochs}", f"loss.pretrain_epochs={phase}", f"optim.restart_epochs={phase}"]
+        if kind == "teacher" and self.teacher_fraction is not None and not self.quick:
+            out.append(f"trainer.limit_train_batches={self.teacher_fraction}")
         out += [f"trainer.accelerator={self.accelerator}", "trainer.progress_bar=false"]
         return out
 
@@ -94,25 +101,13 @@ class TrainedRun:
     reused: bool
 
 
-def data_fingerprint_source(summary: dict[str, Any]) -> dict[str, Any]:
-    """The part of a cache summary that identifies its data (counts, splits, sources, protocol)."""
-    keep = ("samples", "vehicles", "protocol", "splits", "recordings")
-    out = {k: summary[k] for k in keep if k in summary}
-    # the sources by content, not by where they lie (a moved cache is the same data)
-    out["sources"] = [
-        {k: v for k, v in src.items() if k != "file"} if isinstance(src, dict) else src
-        for src in summary.get("sources", [])
-    ]
-    return out
-
-
 def fingerprint(config_dict: dict[str, Any], data_summary: dict[str, Any], teacher_fp: str | None) -> str:
     """A 16-hex-digit hash of a training config on some data (see the module docstring)."""
     config = json.loads(json.dumps(config_dict, default=str))
     config["data"] = {**config["data"], "cache": None}
     config["distill"] = {**config["distill"], "teacher": teacher_fp}
     config["trainer"] = {**config["trainer"], "progress_bar": None}
-    text = json.dumps({"config": config, "data": data_fingerprint_source(data_summary)},
+    text = json.dumps({"config": config, "data": data_identity(data_summary)},
                       sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

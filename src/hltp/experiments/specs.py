@@ -75,6 +75,7 @@ OBSERVATION_STEPS: tuple[int, ...] = (4, 6, 8, 10, 12, 16)
 """T_obs of the observation experiment (the paper's 4, 6, 10, 12, 16 and the student's own 8)."""
 
 STUDENT_HISTORY_STEPS = 8
+TEACHER_HISTORY_STEPS = 16
 STUDENT_SWA_MAP = (32, 48)
 """(L, D) of the student's SWA maps: 8 steps x 4 heads rows, head_dim 48 columns."""
 STUDENT_SWA = ((16, 24), (4, 6))
@@ -105,17 +106,25 @@ def swa_window_rows(stride: tuple[int, int], width: int, map_shape: tuple[int, i
     return height
 
 
-def observation_variant(steps: int) -> Variant:
-    """The student reading the ``steps`` most recent history steps, its SWA scaled with it
-    (window 2T x 24, strides T/2 x 6: z_x = z_y = 5 as in the default 8-step student)."""
-    if steps == STUDENT_HISTORY_STEPS:
+def observation_variant(steps: int, window: str = "recent") -> Variant:
+    """The student reading ``steps`` history steps, its SWA scaled with them (window 2T x 24,
+    strides T/2 x 6: z_x = z_y = 5 as in the default 8-step student).
+
+    ``window="recent"``: the steps ending now; ``"initial"``: the oldest ``steps`` of the 3 s
+    window (trained and tested on them; the teacher it distils from still reads its recent 16,
+    through precomputed outputs). All 16 steps are the same window either way."""
+    if steps == TEACHER_HISTORY_STEPS:
+        window = "recent"
+    if steps == STUDENT_HISTORY_STEPS and window == "recent":
         return VARIANTS["student"]
-    return Variant(
-        f"student-T{steps}", "student", f"HLTP, T_obs = {steps} (recent)", teacher="teacher",
-        overrides=(f"model.overrides.history_steps={steps}",
-                   f"model.overrides.swa_window=[{2 * steps}, 24]",
-                   f"model.overrides.swa_stride=[{max(1, steps // 2)}, 6]"),
-    )
+    overrides = (f"model.overrides.history_steps={steps}",
+                 f"model.overrides.swa_window=[{2 * steps}, 24]",
+                 f"model.overrides.swa_stride=[{max(1, steps // 2)}, 6]")
+    if window == "initial":
+        overrides += ("data.window=initial", f"data.history_steps={steps}")
+    suffix = "" if window == "recent" else "-initial"
+    return Variant(f"student-T{steps}{suffix}", "student", f"HLTP, T_obs = {steps} ({window})",
+                   teacher="teacher", overrides=overrides)
 
 
 def swa_variant(window: tuple[int, int], stride: tuple[int, int]) -> Variant:
@@ -151,6 +160,7 @@ OVERALL = ("cv", "cv-kalman", "cs-lstm", "mha-lstm", "teacher", "student", "stud
 COMPONENTS = ("student", "student-A", "student-B", "student-C", "student-D", "student-E", "student-F")
 MISSING_MODELS = OVERALL
 OBSERVATION = register([observation_variant(t) for t in OBSERVATION_STEPS])
+OBSERVATION_INITIAL = register([observation_variant(t, "initial") for t in OBSERVATION_STEPS])
 SWA_STRIDE_NAMES = register(swa_stride_variants())
 SWA_SIZE_NAMES = register(swa_size_variants())
 

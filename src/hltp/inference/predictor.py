@@ -52,12 +52,14 @@ def mode_name(index: int, num_modes: int = 9) -> str:
 
 def view_for_model(history_steps: int, meta: dict[str, Any] | None = None) -> HistoryView:
     """The history view a model was trained on: its history steps, and the rate and future
-    length of its training data (``meta["training"]["config"]["data"]``; 5 Hz, 25 steps if absent)."""
+    length and the window of its training data (``meta["training"]["config"]["data"]``; 5 Hz,
+    25 steps, recent if absent)."""
     data = ((meta or {}).get("training") or {}).get("config", {}).get("data", {}) or {}
     return HistoryView(
         steps=int(history_steps),
         rate_hz=float(data.get("rate_hz", 5.0)),
         future_steps=int(data.get("future_steps", 25)),
+        window=str(data.get("window", "recent")),
     )
 
 

@@ -72,6 +72,19 @@ STATE_CHANNELS: tuple[str, ...] = ("x", "y", "speed", "acceleration")
 """Columns of ``tracks/state``."""
 
 
+def data_identity(summary: dict[str, Any]) -> dict[str, Any]:
+    """The part of a cache summary that identifies its data (counts, splits, sources,
+    protocol), without where its files lie: a moved cache is the same data. What the
+    experiment runs and the precomputed teacher outputs are keyed by."""
+    keep = ("samples", "vehicles", "protocol", "splits", "recordings")
+    out = {k: summary[k] for k in keep if k in summary}
+    out["sources"] = [
+        {k: v for k, v in src.items() if k != "file"} if isinstance(src, dict) else src
+        for src in summary.get("sources", [])
+    ]
+    return out
+
+
 def is_cache_dir(path: str | Path) -> bool:
     """True if ``path`` holds an hltp sample cache (of any version)."""
     summary = Path(path) / SUMMARY

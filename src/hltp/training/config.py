@@ -57,7 +57,11 @@ class DataSection:
         batch_size: scenes per training batch (per device).
         eval_batch_size: scenes per validation batch.
         history_steps: history steps of the batches (teacher view: 16 = 3 s at 5 Hz; the
-            student takes the most recent steps it needs from the same batch).
+            student takes the most recent steps it needs from the same batch). With
+            ``window: initial`` it must equal the steps the model reads.
+        window: ``recent`` (the steps ending now, default) or ``initial`` (the oldest steps of
+            the 3 s window, the paper's observation ablation; students only, with precomputed
+            teacher outputs, since the teacher still reads its recent 16 steps).
         future_steps: future steps (25 = 5 s at 5 Hz).
         rate_hz: sampling rate of the steps (Hz).
         num_workers: DataLoader worker processes.
@@ -70,6 +74,7 @@ class DataSection:
     history_steps: int = 16
     future_steps: int = 25
     rate_hz: float = 5.0
+    window: Literal["recent", "initial"] = "recent"
     num_workers: int = 0
     train_split: str = "train"
     val_split: str = "val"
@@ -123,6 +128,11 @@ class DistillSection:
         temperature: T. alpha: the ratio alpha (scale 2 alpha T^2).
         modulation: ``"kdm"`` (learnable uncertainties) or ``"fixed"`` (ablation F).
         init_log_sigma: initial log sigma of KDM's four uncertainties.
+        teacher_outputs: ``precomputed`` (default): the frozen teacher's predictions on the
+            training split are computed once before the first epoch and kept beside the
+            teacher checkpoint for later students (:mod:`hltp.training.teacher_outputs`);
+            the same numbers as ``online`` (the teacher run on every batch), as the teacher
+            is frozen, in eval mode and the batches are not augmented, at a fraction of the cost.
     """
 
     teacher: str | None = None
@@ -130,6 +140,7 @@ class DistillSection:
     alpha: float = 0.5
     modulation: Literal["kdm", "fixed"] = "kdm"
     init_log_sigma: float = 0.0
+    teacher_outputs: Literal["precomputed", "online"] = "precomputed"
 
 
 @dataclass
@@ -416,6 +427,16 @@ def validate(config: TrainConfig) -> None:
         raise ConfigError(f"trainer.accelerator: expected cpu, gpu or auto, got {config.trainer.accelerator!r}")
     if isinstance(config.trainer.deterministic, str) and config.trainer.deterministic != "warn":
         raise ConfigError(f"trainer.deterministic: expected true, false or 'warn', got {config.trainer.deterministic!r}")
+    if config.data.window == "initial" and not config.is_student:
+        raise ConfigError(
+            "data.window: initial is an ablation of the student (the observation experiment); "
+            f"a {config.kind} trains on the recent window"
+        )
+    if config.data.window == "initial" and config.distill.teacher_outputs != "precomputed":
+        raise ConfigError(
+            "data.window: initial needs distill.teacher_outputs: precomputed (the teacher reads "
+            "the recent window, the student the initial one)"
+        )
     if config.ablation == "F" and config.distill.modulation != "fixed":
         raise ConfigError("ablation F means distill.modulation: fixed")
 

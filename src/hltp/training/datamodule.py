@@ -163,6 +163,7 @@ class SceneDataModule(pl.LightningDataModule):
         eval_batch_size: validation scenes per batch.
         history_steps, future_steps, rate_hz: the view (16, 25, 5 Hz for the teacher; the
             student slices its most recent steps from the same batches).
+        window: ``recent`` or ``initial`` steps of the history window (:class:`HistoryView`).
         seed: shuffling seed.
         num_workers: DataLoader workers.
         train_split, val_split: split names.
@@ -177,6 +178,7 @@ class SceneDataModule(pl.LightningDataModule):
         history_steps: int = 16,
         future_steps: int = 25,
         rate_hz: float = 5.0,
+        window: str = "recent",
         seed: int = 0,
         num_workers: int = 0,
         train_split: str = "train",
@@ -189,6 +191,7 @@ class SceneDataModule(pl.LightningDataModule):
         self.history_steps = history_steps
         self.future_steps = future_steps
         self.rate_hz = rate_hz
+        self.window = window
         self.seed = seed
         self.num_workers = num_workers
         self.train_split = train_split
@@ -204,7 +207,8 @@ class SceneDataModule(pl.LightningDataModule):
 
         self.cache = SampleCache.open(self.cache_dir)
         view = HistoryView(
-            steps=self.history_steps, rate_hz=self.rate_hz, future_steps=self.future_steps
+            steps=self.history_steps, rate_hz=self.rate_hz, future_steps=self.future_steps,
+            window=self.window,
         )
         self.train_set = self.cache.dataset(self.train_split, view)
         self.val_set = self.cache.dataset(self.val_split, view)
@@ -214,6 +218,11 @@ class SceneDataModule(pl.LightningDataModule):
 
     def setup(self, stage: str | None = None) -> None:
         self._open()
+
+    def split_dataset(self, split: str, view: Any) -> Any:
+        """The samples of ``split`` through another ``view`` (the teacher's, for its outputs)."""
+        self._open()
+        return self.cache.dataset(split, view)
 
     @property
     def summary(self) -> dict[str, Any]:

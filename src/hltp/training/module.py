@@ -43,6 +43,7 @@ from hltp.training.losses import (
     masked_mean,
     track_loss,
 )
+from hltp.training.teacher_outputs import TeacherOutputs, load_or_compute
 
 ABLATION_MODEL_OVERRIDES: dict[str, dict[str, Any]] = {
     "A": {"use_vision_pooling": False},
@@ -146,11 +147,15 @@ class FrozenTeacher:
         self.path = loaded.path
         self._device: torch.device | None = None
 
-    def __call__(self, batch: SceneBatch) -> Prediction:
-        device = batch.future.device
+    def to(self, device: torch.device | str) -> None:
+        """Move the teacher to ``device`` (it follows the batches by itself otherwise)."""
+        device = torch.device(device)
         if self._device != device:
             self.model.to(device)
             self._device = device
+
+    def __call__(self, batch: SceneBatch) -> Prediction:
+        self.to(batch.future.device)
         if self.model.training:  # never happens through Lightning; guard against user code
             self.model.eval()
         with torch.no_grad():
@@ -212,6 +217,12 @@ class HltpModule(pl.LightningModule):
         self.save_hyperparameters({"config": to_dict(config)})
         self.model, self.model_kwargs = build_training_model(config)
         self.history_steps = model_history_steps(self.model)
+        if config.data.window == "initial" and self.history_steps != config.data.history_steps:
+            raise ConfigError(
+                f"data.window: initial shows the model the data.history_steps="
+                f"{config.data.history_steps} oldest steps; set it to the {self.history_steps} "
+                f"steps the {config.kind} reads"
+            )
         if self.history_steps > config.data.history_steps:
             raise ConfigError(
                 f"data.history_steps={config.data.history_steps} is shorter than the "
@@ -344,13 +355,14 @@ class StudentModule(HltpModule):
             teacher = load_model(cfg.distill.teacher)
         if teacher.kind != "teacher":
             raise ConfigError(f"{teacher.path}: expected a teacher checkpoint, got a {teacher.kind!r}")
-        if teacher.history_steps > cfg.data.history_steps:
+        if cfg.distill.teacher_outputs == "online" and teacher.history_steps > cfg.data.history_steps:
             raise ConfigError(
                 f"the teacher reads {teacher.history_steps} history steps but data.history_steps "
                 f"is {cfg.data.history_steps}"
             )
         self._check_teacher_ablation(teacher)
         self.teacher = FrozenTeacher(teacher)
+        self.teacher_outputs: TeacherOutputs | None = None
         self.distill_config = DistillationConfig(
             temperature=cfg.distill.temperature,
             alpha=cfg.distill.alpha,
@@ -375,13 +387,42 @@ class StudentModule(HltpModule):
                 f"{teacher_ablation})"
             )
 
+    def setup(self, stage: str) -> None:
+        """Before fitting, with ``distill.teacher_outputs: precomputed``: the teacher's
+        predictions of the training split, read from beside its checkpoint or computed now."""
+        cfg = self.config
+        if stage != "fit" or cfg.distill.teacher_outputs != "precomputed" or self.teacher_outputs is not None:
+            return
+        from hltp.samples.views import HistoryView
+
+        datamodule = self.trainer.datamodule
+        view = HistoryView(steps=self.teacher.history_steps, rate_hz=cfg.data.rate_hz,
+                           future_steps=cfg.data.future_steps)
+        self.teacher.to(self.trainer.strategy.root_device)  # the pass runs where training will
+        self.teacher_outputs = load_or_compute(
+            self.teacher.model,
+            self.teacher.path,
+            datamodule.split_dataset(cfg.data.train_split, view),
+            data_summary=datamodule.summary,
+            split=cfg.data.train_split,
+            view=view,
+            batch_size=cfg.data.eval_batch_size,
+            progress=cfg.trainer.progress_bar,
+        )
+
+    def teacher_prediction(self, batch: SceneBatch) -> Prediction:
+        """The frozen teacher's prediction of ``batch``: looked up when precomputed, else run now."""
+        if self.teacher_outputs is not None:
+            return self.teacher_outputs.lookup(batch.sample_index, batch.future.device)
+        return self.teacher(batch)
+
     def extra_parameter_groups(self) -> list[dict[str, Any]]:
         params = [p for p in self.modulation.parameters() if p.requires_grad]
         return [{"params": params, "name": "kdm"}] if params else []
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:
         prediction = self.model(batch)
-        teacher_prediction = self.teacher(batch)
+        teacher_prediction = self.teacher_prediction(batch)
         track = track_loss(prediction, batch, phase=self.phase, config=self.track_config)
         distill = distillation_loss(teacher_prediction, prediction, self.distill_config)
         leaves = StudentLossLeaves(

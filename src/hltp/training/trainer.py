@@ -312,6 +312,7 @@ def _fit(config: TrainConfig, run_dir: Path, *, ckpt_path: Path | None, teacher:
         history_steps=config.data.history_steps,
         future_steps=config.data.future_steps,
         rate_hz=config.data.rate_hz,
+        window=config.data.window,
         seed=config.seed,
         num_workers=config.data.num_workers,
         train_split=config.data.train_split,
