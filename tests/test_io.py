@@ -1,0 +1,42 @@
+"""Atomic writes: all or nothing, and the usual permissions (not mkstemp's 0600)."""
+
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+
+import pytest
+
+from hltp.io import atomic_dir, atomic_path, write_text
+
+
+def test_a_written_file_gets_the_umask_permissions(tmp_path: Path) -> None:
+    path = tmp_path / "table.md"
+    old = os.umask(0o022)
+    try:
+        write_text(path, "x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path: Path) -> None:
+    dest = tmp_path / "table.md"
+    dest.write_text("old")
+    with pytest.raises(RuntimeError), atomic_path(dest) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("stopped")
+    assert dest.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["table.md"]
+
+
+def test_a_directory_is_swapped_in_whole(tmp_path: Path) -> None:
+    dest = tmp_path / "cache"
+    with atomic_dir(dest) as tmp:
+        (tmp / "a").write_text("1")
+    with pytest.raises(RuntimeError), atomic_dir(dest) as tmp:
+        (tmp / "b").write_text("2")
+        raise RuntimeError("stopped")
+    assert sorted(p.name for p in dest.iterdir()) == ["a"]
+    assert [p.name for p in tmp_path.iterdir()] == ["cache"]
