@@ -1,5 +1,6 @@
-"""``hltp experiment``: each experiment's --quick form on the tiny synthetic cache writes
-well-formed tables; a second run reuses the trained runs; the table helpers by hand."""
+"""``hltp experiment``: each experiment's --quick form on a tiny SUMO scenario (the synthetic
+highway where the 'sumo' extra is missing) writes well-formed tables and figures; a second run
+reuses the trained runs; the table helpers by hand."""
 
 from __future__ import annotations
 
@@ -23,9 +24,24 @@ from hltp.experiments.tables import Table, csv_rows, markdown, mean_and_spread  
 HORIZONS = ["1 s", "2 s", "3 s", "4 s", "5 s", "AVG"]
 
 
+SIMULATED_MINUTES = 1.5
+
+
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return make_cache(tmp_path_factory.mktemp("data"))
+    """A cache of 1.5 simulated minutes (a candidate every 2 s), or the synthetic highway."""
+    root = tmp_path_factory.mktemp("data")
+    try:
+        import sumo  # noqa: F401
+    except ImportError:
+        return make_cache(root)
+    from hltp.samples import ProtocolConfig, prepare_samples
+    from hltp.simulation.run import simulate
+    from hltp.tracks.store import write_tracks
+
+    tracks = write_tracks(simulate(SIMULATED_MINUTES, 0).tracks, root / "tracks.parquet")
+    prepare_samples([tracks], root / "cache", ProtocolConfig(stride=20))
+    return root / "cache"
 
 
 @pytest.fixture(scope="module")
@@ -59,9 +75,10 @@ def check_rmse_columns(frame: pd.DataFrame) -> None:
         values = frame[f"{column}_mean"].to_numpy()
         assert np.all(np.isfinite(values)) and np.all(values > 0)
         assert np.all(frame[f"{column}_sd"].to_numpy() == 0.0)  # one seed
-    # RMSE grows with the horizon for every row (errors accumulate); AVG is their mean
+    # errors accumulate: every row is worse at 5 s than at 1 s (a smoke-trained model need
+    # not be monotonic in between); AVG is the mean of the five horizons
     means = frame[[f"{c}_mean" for c in HORIZONS[:5]]].to_numpy()
-    assert np.all(np.diff(means, axis=1) > 0)
+    assert np.all(means[:, -1] > means[:, 0])
     np.testing.assert_allclose(frame["AVG_mean"], means.mean(axis=1), rtol=1e-9)
 
 
@@ -73,6 +90,8 @@ def test_overall_then_protocols_reuse_the_trained_runs(cache: Path, out: Path, c
     labels = [VARIANTS[name].label for name in OVERALL]
     assert frame["model"].tolist() == labels
     check_rmse_columns(frame)
+    cv = frame.set_index("model").loc["Constant velocity", [f"{c}_mean" for c in HORIZONS[:5]]]
+    assert np.all(np.diff(cv.to_numpy(dtype=float)) > 0)  # its error grows with the horizon
     _, params = read_table(out / "overall_2.csv")
     counts = dict(zip(params["kind"], params["parameters_mean"]))
     assert counts["cv"] == 0 and counts["cs-lstm"] > 100_000 and counts["student-s"] < counts["student"]
