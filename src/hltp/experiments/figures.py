@@ -91,7 +91,7 @@ def horizon_bars(tables: Sequence[Table], path: Path, *, titles: Sequence[str] |
         ax.set_xticklabels([_label(keys) for keys, _ in table.rows], rotation=20, ha="right", fontsize=8)
         ax.set_ylabel(f"RMSE ({table.unit})" if table.unit else "RMSE")
         ax.grid(axis="y", alpha=0.3)
-        ax.legend(fontsize=7, ncol=len(columns), title="horizon", title_fontsize=7)
+        ax.legend(fontsize=7, title="horizon", title_fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
