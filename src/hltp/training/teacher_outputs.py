@@ -212,12 +212,8 @@ def load_or_compute(
                 return finished
             shutil.rmtree(dest)
         os.replace(tmp, dest)
-    except BaseException:
+    finally:  # whatever happened, no temporary folder stays behind (after the rename: none)
         shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    finally:
-        if tmp.exists() and tmp != dest:
-            shutil.rmtree(tmp, ignore_errors=True)
     outputs = read_outputs(dest, len(dataset))
     if outputs is None:
         raise OSError(f"{dest}: the teacher outputs just written cannot be read back")
