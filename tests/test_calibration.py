@@ -18,7 +18,11 @@ from hltp.evaluation.calibration import (
     EllipseCoverage,
     ManeuverCalibration,
     MixtureCoverage,
+    gaussian_points,
     mahalanobis_sq,
+    mixture_hdr_mass,
+    mixture_log_density,
+    standard_normal_points,
 )
 from hltp.evaluation.evaluate import EvaluationOptions, evaluate
 from hltp.evaluation.recalibration import (
@@ -96,6 +100,36 @@ def test_mixture_coverage_is_ideal_for_truths_drawn_from_the_mixture() -> None:
     one.update(traj[:, :1], torch.zeros(n, 1), truth, mask)
     ellipse.update(traj[:, 0], truth, mask)
     assert torch.equal(one.compute(), ellipse.compute())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_hdr_mass_matches_the_log_density_definition(seed: int) -> None:
+    """The batched quadratic-form mass equals the mass computed from the log densities
+    (:func:`mixture_log_density`, in float64) on random 9-mode mixtures with positions up to
+    100 m and sigmas from 5 cm: the same points are above the truth's density."""
+    g = torch.Generator().manual_seed(seed)
+    b, m, h = 400, 9, 5
+    means = torch.randn(b, m, h, 2, generator=g) * torch.tensor([1.0, 30.0]) + torch.tensor(
+        [0.0, 60.0]
+    )
+    sigmas = torch.rand(b, m, h, 2, generator=g) * 3.0 + 0.05
+    rho = (torch.rand(b, m, h, 1, generator=g) * 2.0 - 1.0) * 0.95
+    traj = torch.cat([means, sigmas, rho], dim=-1)
+    log_w = torch.log_softmax(torch.randn(b, m, generator=g) * 3.0, dim=1)
+    truth = means[:, 0] + torch.randn(b, h, 2, generator=g) * sigmas[:, 0]
+    normals = standard_normal_points()
+    mass = mixture_hdr_mass(traj, log_w, truth, normals.float())
+    t64, w64 = traj.double(), log_w.double()
+    points = gaussian_points(t64, normals).permute(0, 2, 1, 3, 4).reshape(b, h, -1, 2)
+    log_p = mixture_log_density(t64, w64, points).reshape(b, h, m, -1)
+    log_truth = mixture_log_density(t64, w64, truth.double()[:, :, None])
+    above = (log_p > log_truth[..., None]).double().mean(dim=-1)
+    reference = (above * w64.exp()[:, None, :]).sum(dim=-1)
+    assert mass.shape == (b, h)
+    # a point whose density ties the truth's to float32 rounding may flip: a few in 1000
+    assert (mass.double() - reference).abs().mean().item() < 1e-3
+    for level in IDEAL_COVERAGE.values():
+        assert ((mass.double() <= level) != (reference <= level)).double().mean().item() <= 3e-3
 
 
 def test_masked_steps_are_not_counted() -> None:

@@ -123,6 +123,58 @@ def mixture_log_density(
     return torch.logsumexp(log_norm - 0.5 * quad, dim=-1)
 
 
+def _quadratic_coefficients(
+    trajectories: torch.Tensor, mode_log_probs: torch.Tensor, centre: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each mode's log-weighted density ``log pi_m + log N_m(p)`` as a quadratic in the point.
+
+    With ``u = p - centre``: ``log pi_m N_m(centre + u) = k . (u_x^2, u_y^2, u_x u_y, u_x, u_y,
+    1)``, so the density terms of P points and M modes are one (P, 6) @ (6, M) product.
+
+    Args:
+        trajectories: (B, M, H, 5); mode_log_probs: (B, M); centre: (B, H, 2) (m), a point near
+            the mixture's mass (keeps the expansion's float32 cancellation small).
+
+    Returns:
+        ((B, H, 6, M) coefficients ``k`` shifted by ``shift``, (B, H) ``shift``: the largest
+        term's upper bound, so every ``exp`` of a shifted term is at most 1).
+    """
+    mu_x, mu_y, sx, sy, rho = (v.transpose(1, 2) for v in trajectories.unbind(-1))  # (B, H, M)
+    one_minus_r2 = 1.0 - rho**2
+    log_norm = (
+        mode_log_probs[:, None, :]
+        - math.log(2.0 * math.pi)
+        - torch.log(sx * sy)
+        - 0.5 * torch.log(one_minus_r2)
+    )
+    a = 1.0 / (sx * sx * one_minus_r2)  # quad = a dx^2 + b dy^2 + c dx dy
+    b = 1.0 / (sy * sy * one_minus_r2)
+    c = -2.0 * rho / (sx * sy * one_minus_r2)
+    ex = mu_x - centre[..., 0:1]  # mode mean relative to the centre; dx = u_x - ex
+    ey = mu_y - centre[..., 1:2]
+    shift = log_norm.amax(dim=-1)  # (B, H)
+    coefficients = torch.stack(
+        [
+            -0.5 * a,
+            -0.5 * b,
+            -0.5 * c,
+            a * ex + 0.5 * c * ey,
+            b * ey + 0.5 * c * ex,
+            log_norm - shift[..., None] - 0.5 * (a * ex * ex + b * ey * ey + c * ex * ey),
+        ],
+        dim=-2,
+    )
+    return coefficients, shift
+
+
+def _quadratic_features(points: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
+    """(B, H, P, 6) ``(u_x^2, u_y^2, u_x u_y, u_x, u_y, 1)`` of points (B, H, P, 2) with
+    ``u = point - centre`` (centre (B, H, 2))."""
+    u = points - centre[:, :, None, :]
+    ux, uy = u[..., 0], u[..., 1]
+    return torch.stack([ux * ux, uy * uy, ux * uy, ux, uy, torch.ones_like(ux)], dim=-1)
+
+
 def mixture_hdr_mass(
     trajectories: torch.Tensor,
     mode_log_probs: torch.Tensor,
@@ -135,6 +187,11 @@ def mixture_hdr_mass(
     m's Gaussian: an estimate of ``P_{z ~ mixture}(p(z) > p(g))``. The truth lies in the
     highest-density region of mass q exactly when this is at most q.
 
+    The densities are compared, not their logarithms: each mode's term is a quadratic in the
+    point (:func:`_quadratic_coefficients`), evaluated for all points and modes by one batched
+    matrix product, and the shifted terms are summed after ``exp`` (equal to
+    :func:`mixture_log_density` up to float rounding, several times faster).
+
     Args:
         trajectories: (B, M, H, 5); mode_log_probs: (B, M); target: (B, H, 2) truths (m);
         normals: (S, 2) standard normal points.
@@ -146,9 +203,15 @@ def mixture_hdr_mass(
     s = normals.shape[0]
     points = gaussian_points(trajectories, normals)  # (B, M, H, S, 2)
     points = points.permute(0, 2, 1, 3, 4).reshape(b, h, m * s, 2)
-    log_p = mixture_log_density(trajectories, mode_log_probs, points).reshape(b, h, m, s)
-    log_p_truth = mixture_log_density(trajectories, mode_log_probs, target[:, :, None])  # (B,H,1)
-    above = (log_p > log_p_truth[..., None]).to(trajectories.dtype).mean(dim=-1)  # (B, H, M)
+    best = mode_log_probs.argmax(dim=1)
+    centre = trajectories[torch.arange(b, device=best.device), best, :, :2]  # (B, H, 2)
+    coefficients, _ = _quadratic_coefficients(trajectories, mode_log_probs, centre)
+    flat = coefficients.reshape(b * h, 6, m)
+    density = torch.bmm(_quadratic_features(points, centre).reshape(b * h, m * s, 6), flat)
+    density = density.exp_().sum(dim=-1).reshape(b, h, m, s)  # shifted mixture density
+    truth = torch.bmm(_quadratic_features(target[:, :, None], centre).reshape(b * h, 1, 6), flat)
+    truth = truth.exp_().sum(dim=-1).reshape(b, h)
+    above = (density > truth[..., None, None]).to(trajectories.dtype).mean(dim=-1)  # (B, H, M)
     return (above * mode_log_probs.exp()[:, None, :]).sum(dim=-1)
 
 

@@ -104,9 +104,11 @@ class VisionAwarePooling(nn.Module):
         self.w_central = nn.Parameter(torch.tensor(float(w_central_init)))
         self.w_peripheral = nn.Parameter(torch.tensor(float(w_peripheral_init)))
         thresholds = torch.tensor([float(v) * KMH for v in speed_thresholds_kmh])
-        half = torch.tensor([math.radians(float(a)) / 2.0 for a in sector_angles_deg])
+        # cosines in Python: torch.cos on the meta device (the checkpoint's shape check) would
+        # load torch's compiler stack, seconds of start-up
+        cos_half = torch.tensor([math.cos(math.radians(float(a)) / 2.0) for a in sector_angles_deg])
         self.register_buffer("speed_thresholds", thresholds, persistent=False)
-        self.register_buffer("cos_half_angles", torch.cos(half), persistent=False)
+        self.register_buffer("cos_half_angles", cos_half, persistent=False)
         self.register_buffer(
             "radii", torch.tensor([float(r) for r in sector_radii_m]), persistent=False
         )
