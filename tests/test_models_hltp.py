@@ -3,6 +3,7 @@ precision and determinism."""
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -74,8 +75,11 @@ def test_mode_order_is_lat_times_three_plus_lon(models, name):
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_every_mode_is_decoded_with_its_own_maneuver(models, name):
+    # a new model's mean rows start at zero (it predicts its prior); give them weights first
+    model = copy.deepcopy(models[name])
+    model.decoder.output.reset_parameters()
     with torch.no_grad():
-        p = models[name](scenes_for(name, 2))
+        p = model(scenes_for(name, 2))
     means = p.means
     for a in range(9):
         for b in range(a + 1, 9):

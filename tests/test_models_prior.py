@@ -32,6 +32,21 @@ def test_with_a_silent_decoder_every_mode_is_constant_velocity(name):
     assert torch.allclose(means, cv[:, None].expand_as(means), atol=1e-4)
 
 
+@pytest.mark.parametrize("name", ["teacher", "student"])
+def test_a_new_model_predicts_constant_velocity(name):
+    """With the prior the mean rows of the output map start at zero: before any training every
+    mode's mean is the constant-velocity track (the sigmas are not zeroed)."""
+    model = build_model(name).eval()
+    batch = make_scenes(4, 3, history=16, seed=5)
+    with torch.no_grad():
+        prediction = model(batch)
+        cv = ConstantVelocity()(batch).means[:, 0] - batch.history[:, 0, -1:]
+    assert torch.allclose(prediction.means, cv[:, None].expand_as(prediction.means), atol=1e-4)
+    assert bool((prediction.trajectories[..., 2:4] > 0).all())
+    paper = build_model(name, prior="none")
+    assert paper.decoder.output.weight.abs().sum() > 0
+
+
 def test_the_paper_parametrisation_has_no_prior():
     model = build_model("student", prior="none").eval()
     _silence_decoder(model)
@@ -91,3 +106,42 @@ def test_configs_saved_before_the_prior_read_as_the_paper_parametrisation():
 def test_an_unknown_prior_is_a_config_error():
     with pytest.raises(ConfigError, match="prior"):
         build_model("student", prior="kalman")
+
+
+def test_velocity_residuals_are_integrated_over_the_steps():
+    """residual="velocity": a constant 1 m/s correction along x adds 0.2, 0.4, ... m."""
+    prior = torch.zeros(1, 5, 2)
+    prior[..., 1] = torch.arange(1, 6, dtype=torch.float32) * 2.0
+    decoded = torch.zeros(1, 9, 5, 5)
+    decoded[..., 0] = 1.0
+    decoded[..., 2:4] = 0.7
+    out = add_prior(decoded, prior, "velocity", 0.2)
+    expected_x = 0.2 * torch.arange(1, 6, dtype=torch.float32)
+    assert torch.allclose(out[0, 3, :, 0], expected_x)
+    assert torch.allclose(out[0, 3, :, 1], prior[0, :, 1])
+    assert torch.equal(out[..., 2:], decoded[..., 2:])
+    # without a prior the velocities alone are integrated
+    assert torch.allclose(add_prior(decoded, None, "velocity", 0.2)[0, 0, :, 0], expected_x)
+    # "position": added as they are
+    assert torch.allclose(add_prior(decoded, prior, "position")[0, 0, :, 0], torch.ones(5))
+
+
+def test_the_first_step_offset_is_small_with_velocity_residuals():
+    """A decoder that emits the same output at every step moves the first step by a 25th of
+    the last step's offset (integrated), not by the same amount (displacements)."""
+    prior = torch.zeros(2, 25, 2)
+    decoded = torch.full((2, 9, 25, 5), 0.5)
+    velocity = add_prior(decoded, prior, "velocity", 0.2)[..., :2]
+    position = add_prior(decoded, prior, "position")[..., :2]
+    assert torch.allclose(velocity[:, :, 0] * 25, velocity[:, :, -1])
+    assert torch.allclose(position[:, :, 0], position[:, :, -1])
+
+
+def test_configs_saved_before_the_residual_read_as_displacements():
+    saved = ModelConfig(kind="student", history_steps=8, swa_window=(16, 24),
+                        swa_stride=(4, 6)).to_dict()  # fmt: skip
+    assert saved["residual"] == "velocity"
+    del saved["residual"]
+    assert ModelConfig.from_dict(saved).residual == "position"
+    with pytest.raises(ConfigError, match="residual"):
+        build_model("student", residual="acceleration")

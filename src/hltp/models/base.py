@@ -12,7 +12,7 @@ from hltp.models.common import SceneTensors
 from hltp.models.config import ModelConfig
 from hltp.models.encoders import FeatureScale, RecurrentEmbedding
 from hltp.models.output import Prediction
-from hltp.models.prior import constant_velocity_prior
+from hltp.models.prior import add_prior, constant_velocity_prior
 from hltp.models.swa import build_scene_attention
 from hltp.models.vision_pooling import vision_pooling_from_config
 from hltp.samples.batch import SceneBatch
@@ -84,6 +84,20 @@ class HLTPModel(ConfiguredModel):
             dropout=c.dropout,
         )
 
+    def _start_at_prior(self, output: nn.Linear) -> None:
+        """With a kinematic prior, zero the rows of the decoder's output map that give the
+        means (every ``5 k`` and ``5 k + 1`` of its outputs): the untrained model predicts the
+        prior itself (constant velocity) rather than the prior plus a random offset of up to
+        ``output_scale`` metres, and training only learns the departures from it. The sigma
+        and rho rows keep their initialisation. No effect with ``prior="none"``."""
+        if self.config.prior == "none":
+            return
+        rows = torch.arange(output.out_features) % 5 < 2
+        with torch.no_grad():
+            output.weight[rows] = 0.0
+            if output.bias is not None:
+                output.bias[rows] = 0.0
+
     def prior(self, inputs: SceneTensors) -> torch.Tensor | None:
         """(B, F, 2) the kinematic prior added to every mode's means (m), or None for the
         paper's absolute parametrisation (``config.prior``; :mod:`hltp.models.prior`)."""
@@ -92,6 +106,12 @@ class HLTPModel(ConfiguredModel):
         return constant_velocity_prior(
             inputs.visual, inputs.step_mask, self.config.future_steps, self.config.step_s
         )
+
+    def to_positions(self, decoded: torch.Tensor, inputs: SceneTensors) -> torch.Tensor:
+        """(B, M, F, 5) the decoder's outputs with means as positions relative to now (m): the
+        residual (``config.residual``) integrated where it is a velocity, plus the prior."""
+        c = self.config
+        return add_prior(decoded, self.prior(inputs), c.residual, c.step_s)
 
     def forward(self, batch: SceneBatch) -> Prediction:
         """All M modes for every scene of ``batch`` (see :class:`~hltp.models.output.Prediction`)."""

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from hltp.errors import ConfigError
-from hltp.models.prior import TRAJECTORY_PRIORS, TrajectoryPrior
+from hltp.models.prior import RESIDUALS, TRAJECTORY_PRIORS, Residual, TrajectoryPrior
 
 ModelKind = Literal["teacher", "student"]
 AttentionKind = Literal["swa", "mha"]
@@ -94,8 +94,11 @@ class ModelConfig:
         prior: what the decoders' means are relative to (:mod:`hltp.models.prior`):
             ``"constant_velocity"`` (default) the target's constant-velocity extrapolation,
             ``"none"`` the paper's absolute offsets from the target's position now.
+        residual: what the decoders' mean outputs are: ``"velocity"`` (default) velocities
+            (m/s) integrated over the future steps, ``"position"`` displacements (m)
+            (:mod:`hltp.models.prior`).
         step_s: period of the history and future steps (s), 0.2 at the protocol's 5 Hz;
-            used by the prior.
+            used by the prior and the integration.
     """
 
     kind: ModelKind
@@ -133,6 +136,7 @@ class ModelConfig:
     decoder_chunk: int = 1
     dropout: float = 0.1
     prior: TrajectoryPrior = "constant_velocity"
+    residual: Residual = "velocity"
     step_s: float = 0.2
 
     def __post_init__(self) -> None:
@@ -179,7 +183,8 @@ class ModelConfig:
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
         """Inverse of :meth:`to_dict`; unknown keys -> ConfigError. A config without
         ``prior`` was saved before the field existed, when the decoders emitted absolute
-        offsets: it reads as ``prior="none"``."""
+        offsets: it reads as ``prior="none"``; one without ``residual``, saved when the outputs
+        were displacements, reads as ``residual="position"``."""
         known = {f.name: f for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - set(known))
         if unknown:
@@ -188,6 +193,7 @@ class ModelConfig:
             k: tuple(v) if isinstance(v, list) else v for k, v in data.items()
         }
         values.setdefault("prior", "none")
+        values.setdefault("residual", "position")
         return cls(**values)
 
 
@@ -230,6 +236,7 @@ def _validate(c: ModelConfig) -> None:
     )
     need(c.output_scale > 0 and c.sigma_floor > 0, "output_scale and sigma_floor must be > 0")
     need(c.prior in TRAJECTORY_PRIORS, f"prior must be one of {TRAJECTORY_PRIORS}, got {c.prior!r}")
+    need(c.residual in RESIDUALS, f"residual must be one of {RESIDUALS}, got {c.residual!r}")
     need(c.step_s > 0, f"step_s must be > 0 (s), got {c.step_s}")
     need(0.0 < c.rho_limit < 1.0, f"rho_limit must be in (0, 1), got {c.rho_limit}")
     need(

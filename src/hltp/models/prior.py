@@ -6,9 +6,22 @@ speed-to-displacement map only over the speeds it was trained on: trained on con
 I-80 traffic (about 9 m/s), it predicted 46 m for vehicles at 15-20 m/s whose truth was 84 m.
 With ``prior="constant_velocity"`` (the default) every mode's mean is the constant-velocity
 extrapolation of the target's last observed velocity plus the decoder's output, which then
-only has to learn how the motion departs from constant velocity:
+only has to learn how the motion departs from constant velocity.
 
-    mu(t_f) = v_last * t_f + output_scale * raw_f,     t_f = (f + 1) * step_s
+What the decoder's mean outputs are (``residual``):
+
+* ``"velocity"`` (the default): velocity corrections (m/s), integrated over the future steps,
+
+      mu(t_f) = v_last * t_f + step_s * sum_{k <= f} output_scale * raw_k,  t_f = (f + 1) step_s
+
+  so the offset from the prior vanishes as t -> 0 and a decoder that emits the same output at
+  every step (as an undertrained transformer decoder does, its step tokens nearly alike)
+  corrects the speed instead of shifting the whole track: measured on the demo's teacher with
+  ``"position"``, the offset was 1.6 m at 0.2 s as at 2 s, and its 1 s RMSE 4x constant
+  velocity's.
+* ``"position"``: displacements (m) added as they are, ``mu(t_f) = v_last * t_f + output_scale
+  * raw_f`` (this project's first parametrisation; checkpoints saved without ``residual`` read
+  as it).
 
 ``v_last`` is the constant-velocity baseline's estimate (:func:`last_velocity`, shared with
 :mod:`hltp.models.baselines.constant_velocity`): the difference of the target's last two
@@ -26,6 +39,8 @@ import torch
 
 TrajectoryPrior = Literal["none", "constant_velocity"]
 TRAJECTORY_PRIORS: tuple[str, ...] = ("none", "constant_velocity")
+Residual = Literal["position", "velocity"]
+RESIDUALS: tuple[str, ...] = ("position", "velocity")
 
 
 def last_velocity(
@@ -64,9 +79,29 @@ def constant_velocity_prior(
     return velocity[:, None, :] * (times * step_s)[None, :, None]
 
 
-def add_prior(trajectories: torch.Tensor, prior: torch.Tensor | None) -> torch.Tensor:
-    """trajectories (B, M, F, 5) with ``prior`` (B, F, 2) added to every mode's means."""
-    if prior is None:
+def add_prior(
+    trajectories: torch.Tensor,
+    prior: torch.Tensor | None,
+    residual: Residual = "position",
+    step_s: float = 0.2,
+) -> torch.Tensor:
+    """The decoder's (B, M, F, 5) Gaussians with their means made positions relative to now.
+
+    Args:
+        trajectories: (B, M, F, 5) decoder outputs; ``[..., :2]`` are displacements (m) for
+            ``residual="position"``, velocities (m/s) for ``"velocity"`` (integrated:
+            ``step_s * cumsum`` over F).
+        prior: (B, F, 2) the prior added to every mode's means (m), or None (no prior).
+        step_s: period of the future steps (s).
+
+    Returns:
+        (B, M, F, 5), sigmas and rho unchanged.
+    """
+    means = trajectories[..., :2]
+    if residual == "velocity":
+        means = step_s * torch.cumsum(means, dim=2)
+    elif prior is None:
         return trajectories
-    means = trajectories[..., :2] + prior[:, None]
+    if prior is not None:
+        means = means + prior[:, None]
     return torch.cat([means, trajectories[..., 2:]], dim=-1)

@@ -18,7 +18,6 @@ from hltp.models.base import HLTPModel, single_mode_log_probs
 from hltp.models.common import clean_inputs, mode_log_probs
 from hltp.models.config import ModelConfig
 from hltp.models.decoders import GRUMultimodalDecoder, ManeuverHead
-from hltp.models.prior import add_prior
 from hltp.samples.batch import SceneBatch
 
 
@@ -49,6 +48,7 @@ class HLTPStudent(HLTPModel):
             c.rho_limit,
             chunk=c.decoder_chunk,
         )
+        self._start_at_prior(self.decoder.output)
 
     def forward_tensors(
         self, visual: torch.Tensor, step_mask: torch.Tensor, vehicle_mask: torch.Tensor
@@ -67,7 +67,7 @@ class HLTPStudent(HLTPModel):
         states = self.embedding.states(self.feature_scale(s_tilde), x.vehicle_mask)
         target = self.embedding.linear(states[:, 0])  # (B, T, E)
         encoded = self.attention(target, states, states, x.step_mask, through=self.embedding.linear)
-        trajectories = add_prior(self.decoder(encoded), self.prior(x))
+        trajectories = self.to_positions(self.decoder(encoded), x)
         if self.maneuver_head is None:
             return trajectories, single_mode_log_probs(trajectories), None, None
         lat, lon = self.maneuver_head(encoded[:, -1])

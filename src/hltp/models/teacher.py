@@ -20,7 +20,6 @@ from hltp.models.common import clean_inputs, mode_log_probs
 from hltp.models.config import ModelConfig
 from hltp.models.decoders import ManeuverHead, TransformerMultimodalDecoder
 from hltp.models.fusion import AdditiveFusion, SceneTransformer
-from hltp.models.prior import add_prior
 from hltp.models.surround import SurroundAwareEncoder
 from hltp.samples.batch import SceneBatch
 
@@ -79,6 +78,7 @@ class HLTPTeacher(HLTPModel):
             c.sigma_floor,
             c.rho_limit,
         )
+        self._start_at_prior(self.decoder.output)
 
     def forward_tensors(
         self,
@@ -110,7 +110,7 @@ class HLTPTeacher(HLTPModel):
             hidden = self.fusion(o_vis, o_sur)
         else:
             hidden = o_vis
-        trajectories = add_prior(self.decoder(hidden), self.prior(x))
+        trajectories = self.to_positions(self.decoder(hidden), x)
         if self.maneuver_head is None:
             return trajectories, single_mode_log_probs(trajectories), None, None
         lat, lon = self.maneuver_head(hidden[:, -1])

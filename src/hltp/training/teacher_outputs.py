@@ -27,6 +27,7 @@ import hashlib
 import json
 import os
 import shutil
+import sys
 import tempfile
 import warnings
 from collections.abc import Iterable
@@ -110,7 +111,7 @@ def compute_teacher_outputs(
         model: the teacher.
         dataset: a split seen through the teacher's view (``len`` and ``batch(indices)``).
         batch_size: scenes per forward pass.
-        progress: show a progress bar.
+        progress: show a progress bar (on a terminal only: redrawn bars would fill a log).
         out_dir: write the arrays as ``<field>.npy`` files there (memory-mapped) instead of
             keeping them in memory.
 
@@ -124,7 +125,7 @@ def compute_teacher_outputs(
     device = next(model.parameters()).device
     arrays: dict[str, np.ndarray] = {}
     starts: Iterable[int] = range(0, len(dataset), batch_size)
-    if progress:
+    if progress and sys.stderr.isatty():
         from tqdm.auto import tqdm
 
         starts = tqdm(starts, desc="teacher outputs", unit="batch")
