@@ -15,6 +15,7 @@ EXPERIMENT_NAMES: tuple[str, ...] = (
     "missing",
     "swa",
     "protocols",
+    "distillation",
 )
 """Experiments of :data:`hltp.experiments.EXPERIMENTS` (kept here so --help needs no torch)."""
 
@@ -32,7 +33,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
             "components: ablations A-F (Table IV a/b); observation: T_obs = 4..16, recent "
             "window (Table IV c); missing: the five missing-data test sets (Table IV d); swa: "
             "SWA strides and window sizes (Table V a/b); protocols: most likely vs oracle vs "
-            "best-of-9."
+            "best-of-9; distillation: the student without teacher, with fixed weights and "
+            "with KDM, paired differences over seeds and a bootstrap over test vehicles."
         ),
     )
     parser.add_argument("name", choices=EXPERIMENT_NAMES, help="the experiment")

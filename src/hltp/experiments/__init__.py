@@ -1,6 +1,14 @@
-"""The paper's experiments as commands (``hltp experiment NAME``): see :mod:`.runner`."""
+"""The paper's experiments as commands (``hltp experiment NAME``): see :mod:`.runner`.
 
+:data:`EXPERIMENTS` is :data:`.runner.EXPERIMENTS` with the experiments of their own modules
+added here (they import the runner, so the runner cannot import them):
+``distillation`` (:mod:`.distillation`).
+"""
+
+from hltp.experiments.distillation import distillation
 from hltp.experiments.runner import EXPERIMENTS, run_experiment
 from hltp.experiments.runs import Schedule
+
+EXPERIMENTS.setdefault("distillation", distillation)
 
 __all__ = ["EXPERIMENTS", "Schedule", "run_experiment"]

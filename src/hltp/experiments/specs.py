@@ -81,6 +81,13 @@ VARIANTS: dict[str, Variant] = {
             ablation="F",
             teacher="teacher",
         ),
+        # the control of the distillation experiment: no teacher, no distillation terms
+        Variant(
+            "student-none",
+            "student",
+            "student without teacher",
+            overrides=("distill.modulation=none",),
+        ),
     )
 }
 """Every variant an experiment may name, by name."""
@@ -195,6 +202,8 @@ COMPONENTS = (
     "student-F",
 )
 MISSING_MODELS = OVERALL
+DISTILLATION = ("cv", "teacher", "student-none", "student-F", "student")
+"""The distillation experiment: a student without teacher, with fixed weights (F), with KDM."""
 OBSERVATION = register([observation_variant(t) for t in OBSERVATION_STEPS])
 OBSERVATION_INITIAL = register([observation_variant(t, "initial") for t in OBSERVATION_STEPS])
 SWA_STRIDE_NAMES = register(swa_stride_variants())
