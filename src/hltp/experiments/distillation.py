@@ -158,7 +158,9 @@ def _notes(seeds: int) -> str:
         "together) and the RMSE difference A - B recomputed; the rows give the difference "
         "on the whole test set and the 95 % percentile interval. *Excludes 0 at* lists the "
         "columns whose interval lies on one side of zero. It measures the uncertainty from "
-        "the test vehicles, not from training (that is the paired check's)."
+        "the test vehicles, not from training (that is the paired check's). In its CSV "
+        "each row is one number per column: the `seeds` column (1) and the `_sd` columns "
+        "(0) carry no spread there."
     )
 
 
