@@ -16,6 +16,7 @@ from hltp.errors import ConfigError
 from hltp.experiments.runs import DONE_NAME, Schedule, fingerprint
 from hltp.experiments.specs import COMPONENTS, OVERALL, VARIANTS, with_teachers
 from hltp.experiments.tables import Table, csv_rows, markdown, mean_and_spread
+from hltp.training.config import resolve_config
 
 HORIZONS = ["1 s", "2 s", "3 s", "4 s", "5 s", "AVG"]
 
@@ -245,6 +246,22 @@ def test_schedule_scales_epochs_and_phases() -> None:
     assert "trainer.limit_train_batches=0.5" in halves.overrides("teacher")
     assert "loss.pretrain_epochs=1" in halves.overrides("teacher")  # one half MSE, one half NLL
     assert not any(o.startswith("trainer.limit_train") for o in halves.overrides("student"))
+
+
+def test_settings_apply_to_every_model_and_teacher_settings_to_teachers() -> None:
+    schedule = Schedule(
+        epochs=4,
+        settings=("trainer.patience=2", "trainer.epochs=6"),
+        teacher_settings=("model.overrides.embed_size=64",),
+    )
+    student, teacher = schedule.overrides("student"), schedule.overrides("teacher")
+    assert "trainer.patience=2" in student and "trainer.patience=2" in teacher
+    assert "model.overrides.embed_size=64" in teacher
+    assert "model.overrides.embed_size=64" not in student
+    # given after the schedule's own, so they win
+    assert student.index("trainer.epochs=6") > student.index("trainer.epochs=4")
+    config = resolve_config(kind="teacher", overrides=teacher)
+    assert config.trainer.epochs == 6 and config.model.overrides["embed_size"] == 64
 
 
 def test_training_order_is_teachers_then_students_then_the_rest() -> None:

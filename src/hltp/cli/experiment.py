@@ -65,6 +65,24 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="where the models train: cpu, gpu or auto (a GPU where one is found; default auto)",
     )
     parser.add_argument("--split", default="test", help="the split evaluated (default test)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="settings",
+        help="a training-config override for every trained model, as hltp train --set "
+        "(repeatable; part of each run's fingerprint)",
+    )
+    parser.add_argument(
+        "--teacher-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        dest="teacher_settings",
+        help="an override for the teachers only, after --set, e.g. "
+        "model.overrides.embed_size=64 (repeatable)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -101,6 +119,8 @@ def run(args: argparse.Namespace) -> int:
         teacher_epochs=args.teacher_epochs,
         teacher_fraction=args.teacher_fraction,
         accelerator=args.accelerator,
+        settings=tuple(args.settings),
+        teacher_settings=tuple(args.teacher_settings),
     )
     command = shlex.join(
         [
@@ -118,6 +138,8 @@ def run(args: argparse.Namespace) -> int:
         + (["--epochs", str(args.epochs)] if args.epochs else [])
         + (["--teacher-epochs", str(args.teacher_epochs)] if args.teacher_epochs else [])
         + (["--teacher-fraction", f"{args.teacher_fraction:g}"] if args.teacher_fraction else [])
+        + [part for value in args.settings for part in ("--set", value)]
+        + [part for value in args.teacher_settings for part in ("--teacher-set", value)]
     )
     written = run_experiment(
         args.name,

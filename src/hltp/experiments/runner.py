@@ -197,6 +197,10 @@ def head(ctx: Context, mode_text: str) -> dict[str, str]:
         schedule += f", teacher {s.teacher_epochs} epochs"
     if s.teacher_fraction is not None:
         schedule += f" of {s.teacher_fraction:g} of the training split each"
+    if s.settings:
+        schedule += "; every model: " + ", ".join(s.settings)
+    if s.teacher_settings:
+        schedule += "; teachers: " + ", ".join(s.teacher_settings)
     return {
         "command": ctx.command,
         "seeds": ", ".join(map(str, ctx.seeds)) + " (models without parameters: evaluated once)",

@@ -59,6 +59,8 @@ class Schedule:
             None: all of it). Two half epochs give the teacher both phases (MSE, then NLL) for
             the cost of one epoch.
         accelerator: ``cpu``, ``gpu`` or ``auto``.
+        settings: ``--set`` strings applied to every trained model (after the schedule's).
+        teacher_settings: ``--set`` strings applied to the teachers only (after ``settings``).
     """
 
     quick: bool = False
@@ -66,6 +68,8 @@ class Schedule:
     teacher_epochs: int | None = None
     teacher_fraction: float | None = None
     accelerator: str = "auto"
+    settings: tuple[str, ...] = ()
+    teacher_settings: tuple[str, ...] = ()
 
     def overrides(self, kind: str) -> list[str]:
         """``--set`` strings for a model of ``kind``. With ``epochs`` N the MSE pre-training
@@ -84,6 +88,9 @@ class Schedule:
         if kind == "teacher" and self.teacher_fraction is not None and not self.quick:
             out.append(f"trainer.limit_train_batches={self.teacher_fraction}")
         out += [f"trainer.accelerator={self.accelerator}", "trainer.progress_bar=false"]
+        out += self.settings
+        if kind == "teacher":
+            out += self.teacher_settings
         return out
 
 
