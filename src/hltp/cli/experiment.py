@@ -16,6 +16,7 @@ EXPERIMENT_NAMES: tuple[str, ...] = (
     "swa",
     "protocols",
     "distillation",
+    "parametrisation",
 )
 """Experiments of :data:`hltp.experiments.EXPERIMENTS` (kept here so --help needs no torch)."""
 
@@ -34,7 +35,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
             "window (Table IV c); missing: the five missing-data test sets (Table IV d); swa: "
             "SWA strides and window sizes (Table V a/b); protocols: most likely vs oracle vs "
             "best-of-9; distillation: the student without teacher, with fixed weights and "
-            "with KDM, paired differences over seeds and a bootstrap over test vehicles."
+            "with KDM, paired differences over seeds and a bootstrap over test vehicles; "
+            "parametrisation: the decoder's output forms (no prior, constant-velocity prior "
+            "with displacements or with integrated velocities), and with --transfer-data the "
+            "same models on another cache."
         ),
     )
     parser.add_argument("name", choices=EXPERIMENT_NAMES, help="the experiment")
@@ -65,6 +69,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="where the models train: cpu, gpu or auto (a GPU where one is found; default auto)",
     )
     parser.add_argument("--split", default="test", help="the split evaluated (default test)")
+    parser.add_argument(
+        "--transfer-data",
+        metavar="DIR",
+        help="parametrisation: also evaluate the trained models on this cache's --split "
+        "(e.g. US-101 prepared with --split 0,0,1); writes OUT/transfer.md and .csv",
+    )
     parser.add_argument(
         "--set",
         action="append",
@@ -112,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--{flag.replace('_', '-')}: must be >= 1, got {value}")
     if args.teacher_fraction is not None and not 0.0 < args.teacher_fraction <= 1.0:
         raise ConfigError(f"--teacher-fraction: must be in (0, 1], got {args.teacher_fraction}")
-    check_output_dir(args.out, inputs=[args.data])
+    inputs = [args.data] + ([args.transfer_data] if args.transfer_data else [])
+    check_output_dir(args.out, inputs=inputs)
     schedule = Schedule(
         quick=args.quick,
         epochs=args.epochs,
@@ -138,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
         + (["--epochs", str(args.epochs)] if args.epochs else [])
         + (["--teacher-epochs", str(args.teacher_epochs)] if args.teacher_epochs else [])
         + (["--teacher-fraction", f"{args.teacher_fraction:g}"] if args.teacher_fraction else [])
+        + (["--transfer-data", str(args.transfer_data)] if args.transfer_data else [])
         + [part for value in args.settings for part in ("--set", value)]
         + [part for value in args.teacher_settings for part in ("--teacher-set", value)]
     )
@@ -149,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
         schedule=schedule,
         command=command,
         split=args.split,
+        transfer_data=args.transfer_data,
     )
     print(f"hltp experiment {args.name}: done")
     for path in written:

@@ -59,6 +59,8 @@ class Context:
         seeds: the seeds of every trained model. schedule: how long to train.
         command: the command line, for the table heads. split: the evaluated split.
         batch_size: evaluation batch size (scenes).
+        transfer: another opened cache the trained models are also evaluated on (its split
+            ``split``), by the experiments that report transfer; transfer_dir: its folder.
     """
 
     cache: SampleCache
@@ -69,6 +71,8 @@ class Context:
     command: str
     split: str = "test"
     batch_size: int = 256
+    transfer: SampleCache | None = None
+    transfer_dir: Path | None = None
 
     @property
     def full_history_steps(self) -> int:
@@ -423,6 +427,9 @@ EXPERIMENTS: dict[str, Callable[[Context], list[Path]]] = {
 }
 """Experiment name -> function (``hltp experiment NAME``)."""
 
+TRANSFER_EXPERIMENTS: tuple[str, ...] = ("parametrisation",)
+"""The experiments that evaluate their models on a second cache (``--transfer-data``)."""
+
 
 def run_experiment(
     name: str,
@@ -433,8 +440,12 @@ def run_experiment(
     schedule: Schedule | None = None,
     command: str = "",
     split: str = "test",
+    transfer_data: str | Path | None = None,
 ) -> list[Path]:
     """Run the experiment ``name`` on the sample cache ``data``; returns the files written.
+
+    ``transfer_data``: a second cache the trained models are also evaluated on (its split
+    ``split``); only the experiments in :data:`TRANSFER_EXPERIMENTS` take one.
 
     Raises:
         ConfigError: an unknown experiment or no seeds.
@@ -448,6 +459,16 @@ def run_experiment(
     cache = SampleCache.open(cache_dir)
     if split not in cache.summary.get("splits", {split: None}):
         raise ConfigError(f"{cache_dir}: no split {split!r} in this cache")
+    transfer, transfer_dir = None, None
+    if transfer_data is not None:
+        if name not in TRANSFER_EXPERIMENTS:
+            raise ConfigError(
+                f"--transfer-data: only {', '.join(TRANSFER_EXPERIMENTS)} report transfer"
+            )
+        transfer_dir = Path(transfer_data)
+        transfer = SampleCache.open(transfer_dir)
+        if split not in transfer.summary.get("splits", {split: None}):
+            raise ConfigError(f"{transfer_dir}: no split {split!r} in this cache")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ctx = Context(
@@ -458,5 +479,7 @@ def run_experiment(
         schedule=schedule or Schedule(),
         command=command or f"hltp experiment {name}",
         split=split,
+        transfer=transfer,
+        transfer_dir=transfer_dir,
     )
     return EXPERIMENTS[name](ctx)

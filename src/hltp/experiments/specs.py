@@ -88,6 +88,29 @@ VARIANTS: dict[str, Variant] = {
             "student without teacher",
             overrides=("distill.modulation=none",),
         ),
+        # the output parametrisations (docs/models.md), each without a teacher
+        Variant(
+            "student-none-paper",
+            "student",
+            "paper: absolute offsets, no prior",
+            overrides=(
+                "distill.modulation=none",
+                "model.overrides.prior=none",
+                "model.overrides.residual=position",
+            ),
+        ),
+        Variant(
+            "student-none-position",
+            "student",
+            "constant-velocity prior + displacements",
+            overrides=("distill.modulation=none", "model.overrides.residual=position"),
+        ),
+        Variant(
+            "student-none-velocity",
+            "student",
+            "constant-velocity prior + integrated velocities (default)",
+            overrides=("distill.modulation=none", "model.overrides.residual=velocity"),
+        ),
     )
 }
 """Every variant an experiment may name, by name."""
@@ -204,6 +227,8 @@ COMPONENTS = (
 MISSING_MODELS = OVERALL
 DISTILLATION = ("cv", "teacher", "student-none", "student-F", "student")
 """The distillation experiment: a student without teacher, with fixed weights (F), with KDM."""
+PARAMETRISATION = ("cv", "student-none-paper", "student-none-position", "student-none-velocity")
+"""The parametrisation experiment: the student's output forms, without a teacher."""
 OBSERVATION = register([observation_variant(t) for t in OBSERVATION_STEPS])
 OBSERVATION_INITIAL = register([observation_variant(t, "initial") for t in OBSERVATION_STEPS])
 SWA_STRIDE_NAMES = register(swa_stride_variants())

@@ -1,0 +1,76 @@
+"""``hltp experiment parametrisation`` and its transfer table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from _training_cache import make_cache
+from hltp.cli.main import main
+from hltp.experiments.specs import PARAMETRISATION, VARIANTS
+
+HORIZONS = ["1 s", "2 s", "3 s", "4 s", "5 s", "AVG"]
+
+
+@pytest.fixture(scope="module")
+def caches(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("data")
+    return make_cache(root / "a"), make_cache(root / "b", seed=7)
+
+
+def read_table(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path, comment="#")
+
+
+def test_the_variants_differ_only_in_the_parametrisation() -> None:
+    trained = [VARIANTS[n] for n in PARAMETRISATION if VARIANTS[n].trainable]
+    assert [v.kind for v in trained] == ["student"] * 3
+    for variant in trained:
+        assert "distill.modulation=none" in variant.overrides and variant.teacher is None
+    model_settings = {tuple(o for o in v.overrides if o.startswith("model.")) for v in trained}
+    assert len(model_settings) == 3
+
+
+@pytest.mark.slow
+def test_parametrisation_quick_with_transfer(caches: tuple[Path, Path], tmp_path: Path) -> None:
+    trained_on, elsewhere = caches
+    args = ["experiment", "parametrisation", "--data", str(trained_on), "--out", str(tmp_path)]
+    args += ["--quick", "--seeds", "0", "--accelerator", "cpu"]
+    assert main([*args, "--transfer-data", str(elsewhere)]) == 0
+    labels = [VARIANTS[n].label for n in PARAMETRISATION]
+    for stem in ("parametrisation", "transfer"):
+        likely, best = read_table(tmp_path / f"{stem}.csv"), read_table(tmp_path / f"{stem}_2.csv")
+        assert likely["model"].tolist() == labels == best["model"].tolist()
+        for column in HORIZONS:
+            assert np.all(likely[f"{column}_mean"] > 0)
+            # the best of 9 modes is never worse than the most likely one
+            assert np.all(best[f"{column}_mean"] <= likely[f"{column}_mean"] + 1e-9)
+    assert "trained on" in (tmp_path / "transfer.md").read_text()
+    # each trained run is a teacher-free student with its own parametrisation
+    configs = {
+        path.parent.parent.name: yaml.safe_load(path.read_text())
+        for path in (tmp_path / "runs").glob("*/*/config.yaml")
+    }
+    assert configs["student-none-paper"]["model"]["overrides"]["prior"] == "none"
+    assert configs["student-none-velocity"]["model"]["overrides"]["residual"] == "velocity"
+    assert all(c["distill"]["modulation"] == "none" for c in configs.values())
+    assert all(c["distill"]["teacher"] is None for c in configs.values())
+    # the transfer table's constant velocity is the other cache's, not the training cache's
+    cv = VARIANTS["cv"].label
+    here = read_table(tmp_path / "parametrisation.csv").set_index("model").loc[cv, "AVG_mean"]
+    there = read_table(tmp_path / "transfer.csv").set_index("model").loc[cv, "AVG_mean"]
+    assert here != there
+
+
+def test_transfer_data_is_refused_by_other_experiments(
+    caches: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    trained_on, elsewhere = caches
+    args = ["experiment", "overall", "--data", str(trained_on), "--out", str(tmp_path / "o")]
+    code = main([*args, "--quick", "--transfer-data", str(elsewhere)])
+    assert code == 2
+    assert "--transfer-data" in capsys.readouterr().err
