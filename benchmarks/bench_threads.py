@@ -14,6 +14,7 @@ Usage::
     python benchmarks/bench_threads.py                 # student, 40 batches of 128
     python benchmarks/bench_threads.py --model teacher --batches 8
     python benchmarks/bench_threads.py --repeats 3 --json threads.json
+    python benchmarks/bench_threads.py --already-busy  # another job keeps a core busy already
 """
 
 from __future__ import annotations
@@ -97,21 +98,29 @@ def main() -> None:
     parser.add_argument("--batches", type=int, default=40, help="training batches of 128")
     parser.add_argument("--repeats", type=int, default=2, help="runs of each setting")
     parser.add_argument("--json", help="also write the figures to this JSON file")
+    parser.add_argument(
+        "--already-busy",
+        action="store_true",
+        help="another job already keeps one core busy: time only that condition, no spinner",
+    )
     args = parser.parse_args()
     print(f"{os.cpu_count()} cores; hltp train {args.model}, {args.batches} batches of 128")
     results: dict[str, dict[str, list[float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         cache = synthetic_cache(root / "data")
-        results["idle"] = timed_pair(cache, root, args, "idle")
-        budget = 3600.0
-        busy = multiprocessing.Process(target=spin, args=(time.time() + budget,), daemon=True)
-        busy.start()
-        try:
+        if args.already_busy:
             results["one busy"] = timed_pair(cache, root, args, "one busy")
-        finally:
-            busy.terminate()
-            busy.join()
+        else:
+            results["idle"] = timed_pair(cache, root, args, "idle")
+            budget = 3600.0
+            busy = multiprocessing.Process(target=spin, args=(time.time() + budget,), daemon=True)
+            busy.start()
+            try:
+                results["one busy"] = timed_pair(cache, root, args, "one busy")
+            finally:
+                busy.terminate()
+                busy.join()
     print("\nmedian wall time (s)   --threads auto  --threads 1  auto / 1")
     summary: dict[str, dict[str, float]] = {}
     for label, times in results.items():
