@@ -8,7 +8,7 @@ from typing import Any
 
 import lightning.pytorch as pl
 import torch
-from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from hltp.io import atomic_path
@@ -100,6 +100,41 @@ class LastCheckpoint(_ExportingCheckpoint):
         super().on_train_end(trainer, pl_module)
         if self._last_global_step_saved != trainer.global_step and trainer.is_global_zero:
             export_model(trainer, pl_module, self.run_dir / LAST_NAME, self.data_summary)
+
+
+class FinalPhaseEarlyStopping(EarlyStopping):
+    """Early stopping that counts only in the final training phase.
+
+    The loss changes at ``start_epoch`` (the MSE pre-training ends and the NLL + MSE phase
+    begins), and the validation RMSE typically rises for an epoch or two after the switch.
+    Counted from the first epoch, that rise alone stops a run whose best epoch was in the
+    MSE phase: measured on the SUMO demo cache, a teacher stopped two epochs after the switch
+    with its validation RMSE still at its pre-switch level. So validations before
+    ``start_epoch`` are not checked, and the first one after it starts the count afresh (its
+    own best, patience from zero). The best checkpoint (:class:`BestCheckpoint`) still
+    compares every validation of the run.
+    """
+
+    def __init__(self, *args: Any, start_epoch: int = 0, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.start_epoch = int(start_epoch)
+        self.counting = False
+
+    def on_validation_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if trainer.current_epoch < self.start_epoch:
+            return
+        if not self.counting:
+            self.counting = True
+            self.wait_count = 0
+            self.best_score = torch.tensor(torch.inf if self.mode == "min" else -torch.inf)
+        super().on_validation_end(trainer, pl_module)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "counting": self.counting}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.counting = bool(state_dict.get("counting", False))
+        super().load_state_dict({k: v for k, v in state_dict.items() if k != "counting"})
 
 
 def plain_metric(value: Any) -> Any:

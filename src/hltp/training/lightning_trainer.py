@@ -13,10 +13,15 @@ from typing import Any
 
 import lightning.pytorch as pl
 import torch
-from lightning.pytorch.callbacks import EarlyStopping
 from lightning.pytorch.loggers import CSVLogger, Logger
 
-from hltp.training.callbacks import MONITOR, AtomicCheckpointIO, BestCheckpoint, LastCheckpoint
+from hltp.training.callbacks import (
+    MONITOR,
+    AtomicCheckpointIO,
+    BestCheckpoint,
+    FinalPhaseEarlyStopping,
+    LastCheckpoint,
+)
 from hltp.training.config import TrainConfig
 from hltp.training.progress import progress_bar_for
 
@@ -55,14 +60,16 @@ def build_trainer(config: TrainConfig, run_dir: Path, data_summary: dict[str, An
         # validation decides the epochs; trainer.epochs is the ceiling
         # checked after each validation only; a run that ends before its first validation
         # (max_steps under an epoch) has nothing to stop on and is not an error
+        # counted only once the final (NLL + MSE) phase has begun
         callbacks.append(
-            EarlyStopping(
+            FinalPhaseEarlyStopping(
                 MONITOR,
                 patience=t.patience,
                 mode="min",
                 check_finite=True,
                 strict=False,
                 check_on_train_epoch_end=False,
+                start_epoch=config.loss.pretrain_epochs,
             )
         )
     return pl.Trainer(
