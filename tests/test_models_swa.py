@@ -223,3 +223,17 @@ def test_inconsistent_windows_are_config_errors(steps, heads, window, stride, me
 def test_mha_ignores_window_settings():
     config = ModelConfig(kind="student", history_steps=8, attention="mha", swa_window=(999, 999))
     assert config.attention == "mha"
+
+
+def test_in_place_tanh_matches_torch_with_and_without_autograd() -> None:
+    from hltp.models.common import tanh_
+
+    x = torch.linspace(-12.0, 12.0, 2001)
+    with torch.no_grad():
+        assert torch.allclose(tanh_(x.clone()), torch.tanh(x), atol=1e-6, rtol=0.0)
+    leaf = x.clone().requires_grad_(True)
+    out = tanh_(leaf * 1.0)
+    out.sum().backward()
+    assert torch.allclose(out, torch.tanh(x), atol=1e-6)
+    assert leaf.grad is not None
+    assert torch.allclose(leaf.grad, 1.0 - torch.tanh(x) ** 2, atol=1e-6)

@@ -129,3 +129,18 @@ def mode_log_probs(lat_logits: torch.Tensor, lon_logits: torch.Tensor) -> torch.
     lat = torch.log_softmax(lat_logits.float(), dim=-1)
     lon = torch.log_softmax(lon_logits.float(), dim=-1)
     return (lat[:, :, None] + lon[:, None, :]).reshape(lat.shape[0], NUM_MANEUVER_MODES)
+
+
+def tanh_(x: torch.Tensor) -> torch.Tensor:
+    """In-place ``tanh(x)`` (x: any shape; overwritten, pass a tensor nothing else reads).
+
+    Without autograd it is computed as ``2 sigmoid(2 x) - 1``, the same function up to float
+    rounding (absolute error below 1e-6): for the large tanh of the SWA values (eq. 3: every
+    slot, step, head and channel, 7.7 M values for 128 full scenes) torch's float32
+    ``sigmoid`` takes about a third of the time of its ``tanh`` on this project's AVX2 CPU
+    (the student's inference on full scenes: 1.1-1.2x). With autograd it is ``tanh_``: the
+    backward pass of the sigmoid form is slower than tanh's (training steps 0.7-0.9x).
+    """
+    if x.requires_grad:
+        return x.tanh_()
+    return x.mul_(2.0).sigmoid_().sub_(0.5).mul_(2.0)

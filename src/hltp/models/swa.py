@@ -45,7 +45,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hltp.models.common import masked_softmax
+from hltp.models.common import masked_softmax, tanh_
 
 
 def window_offsets(
@@ -284,7 +284,7 @@ class ShiftWindowAttention(_TargetToSceneAttention):
         # sum over heads and slots of weight * tanh(V) as one batched (1 x S*H) @ (S*H x D)
         # product; ``values`` is a fresh projection, so tanh may run in place
         b, t, s, h, d = values.shape
-        tanh_v = values.tanh_().reshape(b * t, s * h, d)
+        tanh_v = tanh_(values).reshape(b * t, s * h, d)
         w = weights.permute(0, 1, 3, 2).reshape(b * t, 1, s * h).to(tanh_v.dtype)
         return torch.bmm(w, tanh_v).reshape(b, t, d)
 
