@@ -89,7 +89,7 @@ PRESETS: dict[str, DemoPreset] = {
         student_train_batches=100,
         teacher_overrides={"embed_size": 64, "transformer_ff": 128, "surround_channels": [16, 32]},
         patience=2,
-        teacher_minutes=3.0,
+        teacher_minutes=4.0,
         student_minutes=2.0,
     ),
     "quick": DemoPreset(
