@@ -11,7 +11,7 @@ start-up included; a ratio below 1.5 meets the goal "no slower than ``--threads 
 
 Usage::
 
-    python benchmarks/bench_threads.py                 # student, 40 batches of 128
+    python benchmarks/bench_threads.py                 # student, 150 batches of 128
     python benchmarks/bench_threads.py --model teacher --batches 8
     python benchmarks/bench_threads.py --repeats 3 --json threads.json
     python benchmarks/bench_threads.py --already-busy  # another job keeps a core busy already
@@ -41,7 +41,8 @@ def spin(stop_at: float) -> None:
 
 
 def train_seconds(cache: Path, out: Path, model: str, threads: str, batches: int) -> float:
-    """Wall time of one ``hltp train`` of ``batches`` batches of 128 (no validation)."""
+    """Wall time of one ``hltp train`` of ``batches`` optimiser steps on batches of 128 (no
+    validation), start-up included."""
     command = [
         sys.executable,
         "-m",
@@ -55,9 +56,9 @@ def train_seconds(cache: Path, out: Path, model: str, threads: str, batches: int
         "--threads",
         threads,
         "--set",
-        "trainer.epochs=1",
+        "trainer.epochs=1000",  # the small synthetic split is a few batches: epochs repeat
         "--set",
-        f"trainer.limit_train_batches={batches}",
+        f"trainer.max_steps={batches}",
         "--set",
         "trainer.limit_val_batches=0",
         "--set",
@@ -95,7 +96,7 @@ def timed_pair(
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model", default="student", choices=["student", "teacher", "cs-lstm"])
-    parser.add_argument("--batches", type=int, default=40, help="training batches of 128")
+    parser.add_argument("--batches", type=int, default=150, help="training batches of 128")
     parser.add_argument("--repeats", type=int, default=2, help="runs of each setting")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     parser.add_argument(
