@@ -249,6 +249,10 @@ def test_most_likely_figures_never_see_the_labels(
 
     cache = SampleCache.open(cache_dir)
     under_test = load_model_under_test(checkpoint=checkpoints["teacher"], cache=cache)
+    # a new model's modes all start at the constant-velocity prior and a few training steps
+    # barely separate them; give the means random weights so the oracle's choice matters
+    torch.manual_seed(0)
+    under_test.model.decoder.output.reset_parameters()
     split = SampleDataset.from_cache(cache, "test", under_test.view)
 
     class First64:
