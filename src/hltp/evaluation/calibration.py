@@ -125,7 +125,7 @@ def mixture_log_density(
 
 def _quadratic_coefficients(
     trajectories: torch.Tensor, mode_log_probs: torch.Tensor, centre: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
+) -> torch.Tensor:
     """Each mode's log-weighted density ``log pi_m + log N_m(p)`` as a quadratic in the point.
 
     With ``u = p - centre``: ``log pi_m N_m(centre + u) = k . (u_x^2, u_y^2, u_x u_y, u_x, u_y,
@@ -136,8 +136,9 @@ def _quadratic_coefficients(
             the mixture's mass (keeps the expansion's float32 cancellation small).
 
     Returns:
-        ((B, H, 6, M) coefficients ``k`` shifted by ``shift``, (B, H) ``shift``: the largest
-        term's upper bound, so every ``exp`` of a shifted term is at most 1).
+        (B, H, 6, M) coefficients ``k``, their constant term lowered by the largest mode's
+        ``log pi_m N_m`` peak of each (b, h), so that every ``exp`` of a term is at most 1 (a
+        common factor: the comparisons of densities do not change).
     """
     mu_x, mu_y, sx, sy, rho = (v.transpose(1, 2) for v in trajectories.unbind(-1))  # (B, H, M)
     one_minus_r2 = 1.0 - rho**2
@@ -153,7 +154,7 @@ def _quadratic_coefficients(
     ex = mu_x - centre[..., 0:1]  # mode mean relative to the centre; dx = u_x - ex
     ey = mu_y - centre[..., 1:2]
     shift = log_norm.amax(dim=-1)  # (B, H)
-    coefficients = torch.stack(
+    return torch.stack(
         [
             -0.5 * a,
             -0.5 * b,
@@ -164,7 +165,6 @@ def _quadratic_coefficients(
         ],
         dim=-2,
     )
-    return coefficients, shift
 
 
 def _quadratic_features(points: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
@@ -205,7 +205,7 @@ def mixture_hdr_mass(
     points = points.permute(0, 2, 1, 3, 4).reshape(b, h, m * s, 2)
     best = mode_log_probs.argmax(dim=1)
     centre = trajectories[torch.arange(b, device=best.device), best, :, :2]  # (B, H, 2)
-    coefficients, _ = _quadratic_coefficients(trajectories, mode_log_probs, centre)
+    coefficients = _quadratic_coefficients(trajectories, mode_log_probs, centre)
     flat = coefficients.reshape(b * h, 6, m)
     density = torch.bmm(_quadratic_features(points, centre).reshape(b * h, m * s, 6), flat)
     density = density.exp_().sum(dim=-1).reshape(b, h, m, s)  # shifted mixture density

@@ -36,11 +36,11 @@ from hltp.experiments.runner import (
     RMSE_COLUMNS,
     Context,
     Runs,
-    evaluate_variant,
     head,
     rmse_row,
     seeds_of,
     train_variants,
+    variant_results,
 )
 from hltp.experiments.specs import DISTILLATION, VARIANTS
 from hltp.experiments.tables import Table, write_tables
@@ -175,10 +175,7 @@ def distillation(ctx: Context) -> list[Path]:
     per_seed: dict[str, np.ndarray] = {}
     for name in DISTILLATION:
         variant = VARIANTS[name]
-        results = [
-            evaluate_variant(ctx, variant, runs[(name, seed)], modes=(MOST_LIKELY, BEST_OF_9))
-            for seed in seeds_of(ctx, variant)
-        ]
+        results = variant_results(ctx, runs, name, modes=(MOST_LIKELY, BEST_OF_9))
         per_seed[name] = np.array([rmse_row(r) for r in results])
         rmse.add([variant.label], per_seed[name])
         best.add([variant.label], [rmse_row(r, BEST_OF_9) for r in results])

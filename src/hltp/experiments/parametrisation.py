@@ -17,30 +17,19 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from hltp.evaluation.evaluate import EvaluationResult
 from hltp.evaluation.modes import BEST_OF_9, MODE_LABELS, MOST_LIKELY
 from hltp.experiments.runner import (
     RMSE_COLUMNS,
     Context,
     Runs,
     dataset_text,
-    evaluate_variant,
     head,
     rmse_row,
-    seeds_of,
     train_variants,
+    variant_results,
 )
 from hltp.experiments.specs import PARAMETRISATION, VARIANTS
 from hltp.experiments.tables import Table, write_tables
-
-
-def _evaluations(ctx: Context, runs: Runs, name: str) -> list[EvaluationResult]:
-    """Variant ``name`` on ``ctx``'s cache and split, most likely and best of 9, every seed."""
-    variant = VARIANTS[name]
-    return [
-        evaluate_variant(ctx, variant, runs[(name, seed)], modes=(MOST_LIKELY, BEST_OF_9))
-        for seed in seeds_of(ctx, variant)
-    ]
 
 
 def _rmse_tables(ctx: Context, runs: Runs, what: str) -> list[Table]:
@@ -48,7 +37,7 @@ def _rmse_tables(ctx: Context, runs: Runs, what: str) -> list[Table]:
     likely = Table(f"RMSE per horizon{what}, most likely mode", ["model"], RMSE_COLUMNS, unit="m")
     best = Table(f"RMSE per horizon{what}, best of 9 modes", ["model"], RMSE_COLUMNS, unit="m")
     for name in PARAMETRISATION:
-        results = _evaluations(ctx, runs, name)
+        results = variant_results(ctx, runs, name, modes=(MOST_LIKELY, BEST_OF_9))
         label = VARIANTS[name].label
         likely.add([label], [rmse_row(r) for r in results])
         best.add([label], [rmse_row(r, BEST_OF_9) for r in results])

@@ -216,7 +216,7 @@ def head(ctx: Context, mode_text: str) -> dict[str, str]:
     }
 
 
-def _results(
+def variant_results(
     ctx: Context,
     runs: Runs,
     name: str,
@@ -224,7 +224,8 @@ def _results(
     modes: Sequence[str] = (MOST_LIKELY,),
     missing: tuple[int, int] | None = None,
 ) -> list[EvaluationResult]:
-    """The evaluations of variant ``name``, one per seed."""
+    """The evaluations of variant ``name`` on ``ctx``'s cache and split, one per seed (one for
+    a model with nothing to train), each under the evaluation ``modes``."""
     variant = VARIANTS[name]
     return [
         evaluate_variant(ctx, variant, runs[(name, seed)], modes=modes, missing=missing)
@@ -241,7 +242,7 @@ def overall(ctx: Context) -> list[Path]:
     params = Table("Parameters (Table III)", ["model", "kind"], ["parameters"], decimals=0)
     for name in OVERALL:
         variant = VARIANTS[name]
-        rmse.add([variant.label], [rmse_row(r) for r in _results(ctx, runs, name)])
+        rmse.add([variant.label], [rmse_row(r) for r in variant_results(ctx, runs, name)])
         run = runs[(name, seeds_of(ctx, variant)[0])]
         under = load_model_under_test(
             checkpoint=run.checkpoint if run else None,
@@ -264,7 +265,7 @@ def components(ctx: Context) -> list[Path]:
     )
     for name in COMPONENTS:
         label = "G: full model (HLTP)" if name == "student" else VARIANTS[name].label
-        table.add([label], [rmse_row(r) for r in _results(ctx, runs, name)])
+        table.add([label], [rmse_row(r) for r in variant_results(ctx, runs, name)])
     notes = (
         "B and C remove teacher components: their students distil from a teacher trained "
         "with the same ablation. F replaces KDM by fixed unit weights."
@@ -282,7 +283,7 @@ def protocols(ctx: Context) -> list[Path]:
         "RMSE per horizon and evaluation protocol", ["model", "protocol"], RMSE_COLUMNS, unit="m"
     )
     for name in OVERALL:
-        results = _results(ctx, runs, name, modes=EVALUATION_MODES)
+        results = variant_results(ctx, runs, name, modes=EVALUATION_MODES)
         for mode in (MOST_LIKELY, ORACLE, BEST_OF_9):
             table.add([VARIANTS[name].label, mode], [rmse_row(r, mode) for r in results])
     notes = "\n".join(f"- `{m}`: {MODE_LABELS[m]}" for m in EVALUATION_MODES)
@@ -308,9 +309,11 @@ def missing(ctx: Context) -> list[Path]:
     )
     for name in MISSING_MODELS:
         variant = VARIANTS[name]
-        table.add([variant.label, "complete"], [rmse_row(r) for r in _results(ctx, runs, name)])
+        table.add(
+            [variant.label, "complete"], [rmse_row(r) for r in variant_results(ctx, runs, name)]
+        )
         for a, b in MISSING_SETS:
-            results = _results(ctx, runs, name, missing=(a, b))
+            results = variant_results(ctx, runs, name, missing=(a, b))
             table.add([variant.label, f"{a}-{b}"], [rmse_row(r) for r in results])
     notes = (
         "Steps are 1-based among the 16 history steps (3 s at 5 Hz, step 16 = now); a..b are "
@@ -347,7 +350,7 @@ def observation(ctx: Context) -> list[Path]:
         for steps, name in zip(OBSERVATION_STEPS, names, strict=True):
             table.add(
                 [str(steps), f"{(steps - 1) / rate:g}", window],
-                [rmse_row(r) for r in _results(ctx, runs, name)],
+                [rmse_row(r) for r in variant_results(ctx, runs, name)],
             )
     notes = (
         "Each T_obs and window is its own student (history_steps = T_obs; SWA window "
@@ -385,7 +388,7 @@ def _swa_table(ctx: Context, runs: Runs, title: str, names: Sequence[str]) -> Ta
         (l, d), (sx, sy) = config.swa_window, config.swa_stride
         table.add(
             [f"{l} x {d}", f"{sx} / {sy}", str(config.swa_window_counts[0])],
-            [rmse_row(r) for r in _results(ctx, runs, name)],
+            [rmse_row(r) for r in variant_results(ctx, runs, name)],
         )
     return table
 
