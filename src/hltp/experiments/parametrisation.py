@@ -68,4 +68,5 @@ def parametrisation(ctx: Context) -> list[Path]:
         f"The models of `parametrisation.md`, trained on {ctx.cache_dir.name}, evaluated "
         f"without retraining on the {ctx.split} split of {elsewhere.cache_dir.name}."
     )
-    return written + write_tables(ctx.out / "transfer", facts, tables, transfer_notes)
+    title = "hltp experiment parametrisation: transfer to another cache"
+    return written + write_tables(ctx.out / "transfer", facts, tables, transfer_notes, title)

@@ -106,20 +106,25 @@ def csv_rows(table: Table) -> list[list[str]]:
 
 
 def write_tables(
-    path_stem: Path, head: dict[str, str], tables: Sequence[Table], notes: str = ""
+    path_stem: Path,
+    head: dict[str, str],
+    tables: Sequence[Table],
+    notes: str = "",
+    title: str | None = None,
 ) -> list[Path]:
     """Write ``<stem>.md`` (every table) and ``<stem>.csv`` (the first table; the others as
     ``<stem>_<n>.csv``). Returns the paths written.
 
     Args:
         path_stem: a ``Path`` without suffix.
+        title: the Markdown heading (default ``hltp experiment <stem name>``).
         head: label -> text of the header facts.
         tables: the tables, the main one first.
         notes: Markdown paragraphs after the tables.
     """
     stem = Path(path_stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
-    md = [f"# hltp experiment {stem.name}", ""]
+    md = [f"# {title or f'hltp experiment {stem.name}'}", ""]
     md += [f"- **{k}**: {v}" for k, v in head.items()] + [""]
     for table in tables:
         md += [markdown(table)]
