@@ -5,8 +5,15 @@ from __future__ import annotations
 import pytest
 import torch
 
+from hltp.errors import ConfigError
 from hltp.models.common import maneuver_onehots, mode_log_probs
-from hltp.models.decoders import GRUMultimodalDecoder, TransformerMultimodalDecoder, gaussian_params
+from hltp.models.config import ModelConfig
+from hltp.models.decoders import (
+    GRUMultimodalDecoder,
+    TransformerMultimodalDecoder,
+    gaussian_params,
+    sinusoidal_step_code,
+)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
@@ -75,3 +82,40 @@ def test_single_mode_decoders_have_one_mode_and_no_maneuver_input(decoder_cls):
     names = {n for n, _ in decoder.named_parameters()}
     assert not any("maneuver" in n for n in names)
     assert decoder(torch.randn(2, 8, 16)).shape == (2, 1, 25, 5)
+
+
+def test_sinusoidal_step_code_hand_computed():
+    code = sinusoidal_step_code(3, 4)
+    # channel pair i has frequency 10000^(-2i/4): 1 and 0.01
+    expected = torch.tensor(
+        [
+            [0.0, 1.0, 0.0, 1.0],
+            [0.841471, 0.540302, 0.0099998, 0.99995],
+            [0.909297, -0.416147, 0.0199987, 0.9998],
+        ]
+    )
+    assert torch.allclose(code, expected, atol=1e-5)
+    assert sinusoidal_step_code(25, 7).shape == (25, 7)  # odd widths: the last sine kept
+
+
+def _step_spread(init: str) -> float:
+    """How much an untrained transformer decoder's sigma outputs vary across its 25 steps,
+    relative to their spread across scenes."""
+    torch.manual_seed(0)
+    decoder = TransformerMultimodalDecoder(
+        32, 25, True, 2, 4, 64, 0.0, 10.0, 1e-3, 0.999, step_init=init
+    )
+    with torch.no_grad():
+        sigma = decoder(torch.randn(64, 16, 32))[..., 2]  # (B, M, F)
+    return float(sigma.std(dim=2).mean() / sigma.std(dim=0).mean())
+
+
+def test_sinusoidal_step_init_tells_the_future_steps_apart():
+    # with N(0, 0.02^2) step embeddings the 25 query tokens of a mode are nearly alike
+    assert _step_spread("normal") < 0.1
+    assert _step_spread("sinusoidal") > 0.3
+
+
+def test_step_embedding_init_is_validated():
+    with pytest.raises(ConfigError, match="step_embedding_init"):
+        ModelConfig(kind="teacher", history_steps=16, step_embedding_init="zeros")  # type: ignore[arg-type]

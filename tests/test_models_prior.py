@@ -122,6 +122,8 @@ def test_velocity_residuals_are_integrated_over_the_steps():
     assert torch.equal(out[..., 2:], decoded[..., 2:])
     # without a prior the velocities alone are integrated
     assert torch.allclose(add_prior(decoded, None, "velocity", 0.2)[0, 0, :, 0], expected_x)
+    # "mean_velocity": 1 m/s on average since now, times t_f: also 0.2, 0.4, ... m
+    assert torch.allclose(add_prior(decoded, prior, "mean_velocity", 0.2)[0, 3, :, 0], expected_x)
     # "position": added as they are
     assert torch.allclose(add_prior(decoded, prior, "position")[0, 0, :, 0], torch.ones(5))
 
@@ -140,8 +142,19 @@ def test_the_first_step_offset_is_small_with_velocity_residuals():
 def test_configs_saved_before_the_residual_read_as_displacements():
     saved = ModelConfig(kind="student", history_steps=8, swa_window=(16, 24),
                         swa_stride=(4, 6)).to_dict()  # fmt: skip
-    assert saved["residual"] == "velocity"
+    assert saved["residual"] == "mean_velocity"
     del saved["residual"]
     assert ModelConfig.from_dict(saved).residual == "position"
     with pytest.raises(ConfigError, match="residual"):
         build_model("student", residual="acceleration")
+
+
+def test_mean_velocity_residuals_move_only_their_own_step():
+    """An output at step 2 moves step 2 alone by t_2 * output (0.6 s * 1 m/s); integrated
+    (velocity) it moves every step from 2 on by 0.2 s * 1 m/s."""
+    decoded = torch.zeros(1, 1, 5, 5)
+    decoded[0, 0, 2, 0] = 1.0
+    mean_v = add_prior(decoded, torch.zeros(1, 5, 2), "mean_velocity", 0.2)[0, 0, :, 0]
+    integrated = add_prior(decoded, torch.zeros(1, 5, 2), "velocity", 0.2)[0, 0, :, 0]
+    assert torch.allclose(mean_v, torch.tensor([0.0, 0.0, 0.6, 0.0, 0.0]))
+    assert torch.allclose(integrated, torch.tensor([0.0, 0.0, 0.2, 0.2, 0.2]))

@@ -108,7 +108,7 @@ VARIANTS: dict[str, Variant] = {
         Variant(
             "student-none-velocity",
             "student",
-            "constant-velocity prior + integrated velocities (default)",
+            "constant-velocity prior + integrated velocities",
             overrides=("distill.modulation=none", "model.overrides.residual=velocity"),
         ),
     )

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from hltp.errors import ConfigError
+from hltp.models.decoders import STEP_EMBEDDING_INITS, StepEmbeddingInit
 from hltp.models.prior import RESIDUALS, TRAJECTORY_PRIORS, Residual, TrajectoryPrior
 
 ModelKind = Literal["teacher", "student"]
@@ -87,6 +88,11 @@ class ModelConfig:
         transformer_heads: heads of every transformer attention.
         transformer_ff: feed-forward width of the transformer layers.
         decoder_layers: layers of the teacher's transformer decoder.
+        step_embedding_init: how the teacher decoder's learned step embedding P starts:
+            ``"sinusoidal"`` (default) the sine-cosine position code of Vaswani et al. at unit
+            amplitude, ``"normal"`` N(0, 0.02^2) (this project's first initialisation; see
+            :class:`~hltp.models.decoders.TransformerMultimodalDecoder`). Only the
+            initialisation differs: P is learned either way.
         decoder_input: width of the student's GRU decoder input.
         decoder_chunk: future steps the student's GRU decoder emits per recurrent step
             (1: one GRU step per output step; 5: one per second).
@@ -94,8 +100,9 @@ class ModelConfig:
         prior: what the decoders' means are relative to (:mod:`hltp.models.prior`):
             ``"constant_velocity"`` (default) the target's constant-velocity extrapolation,
             ``"none"`` the paper's absolute offsets from the target's position now.
-        residual: what the decoders' mean outputs are: ``"velocity"`` (default) velocities
-            (m/s) integrated over the future steps, ``"position"`` displacements (m)
+        residual: what the decoders' mean outputs are: ``"mean_velocity"`` (default) each step's
+            mean velocity since now (m/s) times its time, ``"velocity"`` velocities (m/s)
+            integrated over the future steps, ``"position"`` displacements (m)
             (:mod:`hltp.models.prior`).
         step_s: period of the history and future steps (s), 0.2 at the protocol's 5 Hz;
             used by the prior and the integration.
@@ -132,11 +139,12 @@ class ModelConfig:
     transformer_heads: int = 4
     transformer_ff: int = 256
     decoder_layers: int = 2
+    step_embedding_init: StepEmbeddingInit = "sinusoidal"
     decoder_input: int = 32
     decoder_chunk: int = 1
     dropout: float = 0.1
     prior: TrajectoryPrior = "constant_velocity"
-    residual: Residual = "velocity"
+    residual: Residual = "mean_velocity"
     step_s: float = 0.2
 
     def __post_init__(self) -> None:
@@ -236,6 +244,10 @@ def _validate(c: ModelConfig) -> None:
     )
     need(c.output_scale > 0 and c.sigma_floor > 0, "output_scale and sigma_floor must be > 0")
     need(c.prior in TRAJECTORY_PRIORS, f"prior must be one of {TRAJECTORY_PRIORS}, got {c.prior!r}")
+    need(
+        c.step_embedding_init in STEP_EMBEDDING_INITS,
+        f"step_embedding_init must be one of {STEP_EMBEDDING_INITS}, got {c.step_embedding_init!r}",
+    )
     need(c.residual in RESIDUALS, f"residual must be one of {RESIDUALS}, got {c.residual!r}")
     need(c.step_s > 0, f"step_s must be > 0 (s), got {c.step_s}")
     need(0.0 < c.rho_limit < 1.0, f"rho_limit must be in (0, 1), got {c.rho_limit}")

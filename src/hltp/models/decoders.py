@@ -15,6 +15,9 @@ Valid ranges (:func:`gaussian_params`, always computed in float32): ``sigma = ou
 
 from __future__ import annotations
 
+import math
+from typing import Literal
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -37,6 +40,30 @@ def gaussian_params(
     sigma = output_scale * F.softplus(raw[..., 2:4]) + sigma_floor
     rho = rho_limit * torch.tanh(raw[..., 4:5])
     return torch.cat([mu, sigma, rho], dim=-1)
+
+
+StepEmbeddingInit = Literal["sinusoidal", "normal"]
+STEP_EMBEDDING_INITS: tuple[str, ...] = ("sinusoidal", "normal")
+
+
+def sinusoidal_step_code(steps: int, width: int) -> torch.Tensor:
+    """(steps, width) the sine-cosine position code (Vaswani et al. 2017, sec. 3.5):
+    ``code[f, 2i] = sin(f / 10000^(2i / width))``, ``code[f, 2i + 1] = cos(...)``, values in
+    [-1, 1]; consecutive steps differ in every pair of channels."""
+    position = torch.arange(steps, dtype=torch.float32)[:, None]
+    frequency = torch.exp(torch.arange(0, width, 2, dtype=torch.float32) * (-math.log(1e4) / width))
+    code = torch.zeros(steps, width)
+    code[:, 0::2] = torch.sin(position * frequency)
+    code[:, 1::2] = torch.cos(position * frequency)[:, : width // 2]
+    return code
+
+
+def initial_step_embedding(steps: int, width: int, init: StepEmbeddingInit) -> torch.Tensor:
+    """(steps, width) the starting value of a learned step embedding (see
+    :class:`TransformerMultimodalDecoder`): the sine-cosine code, or N(0, 0.02^2) noise."""
+    if init == "sinusoidal":
+        return sinusoidal_step_code(steps, width)
+    return torch.randn(steps, width) * 0.02
 
 
 class ManeuverHead(nn.Module):
@@ -87,11 +114,12 @@ class TransformerMultimodalDecoder(nn.Module):
         output_scale: float,
         sigma_floor: float,
         rho_limit: float,
+        step_init: StepEmbeddingInit = "sinusoidal",
     ) -> None:
         super().__init__()
         self.multimodal = multimodal
         self.scales = (output_scale, sigma_floor, rho_limit)
-        self.step_embedding = nn.Parameter(torch.randn(future_steps, width) * 0.02)
+        self.step_embedding = nn.Parameter(initial_step_embedding(future_steps, width, step_init))
         if multimodal:
             self.maneuver_embedding = nn.Linear(NUM_LAT + NUM_LON, width, bias=False)
             self.register_buffer("onehots", maneuver_onehots(), persistent=False)

@@ -10,7 +10,7 @@ only has to learn how the motion departs from constant velocity.
 
 What the decoder's mean outputs are (``residual``):
 
-* ``"velocity"`` (the default): velocity corrections (m/s), integrated over the future steps,
+* ``"velocity"``: velocity corrections (m/s), integrated over the future steps,
 
       mu(t_f) = v_last * t_f + step_s * sum_{k <= f} output_scale * raw_k,  t_f = (f + 1) step_s
 
@@ -19,6 +19,18 @@ What the decoder's mean outputs are (``residual``):
   corrects the speed instead of shifting the whole track: measured on the demo's teacher with
   ``"position"``, the offset was 1.6 m at 0.2 s as at 2 s, and its 1 s RMSE 4x constant
   velocity's.
+* ``"mean_velocity"`` (the default since it was measured against ``"velocity"`` on the
+  demo's teacher, docs/results): each step's output is the mean velocity correction (m/s) over
+  ``[0, t_f]``, scaled by the time,
+
+      mu(t_f) = v_last * t_f + t_f * output_scale * raw_f
+
+  As with ``"velocity"`` the offset vanishes as t -> 0 and an output constant over the steps
+  corrects the speed; unlike it, step f's output moves step f alone. Integrated, ``raw_0``
+  moves all 25 positions and receives the sum of their errors' gradients: 25x the gradient
+  of ``raw_24``, so early training puts the correction the 5 s horizon needs into the first
+  steps (measured on the demo's teacher: the first step's correction varied 5.6x as much
+  across scenes as the truth's).
 * ``"position"``: displacements (m) added as they are, ``mu(t_f) = v_last * t_f + output_scale
   * raw_f`` (this project's first parametrisation; checkpoints saved without ``residual`` read
   as it).
@@ -39,8 +51,8 @@ import torch
 
 TrajectoryPrior = Literal["none", "constant_velocity"]
 TRAJECTORY_PRIORS: tuple[str, ...] = ("none", "constant_velocity")
-Residual = Literal["position", "velocity"]
-RESIDUALS: tuple[str, ...] = ("position", "velocity")
+Residual = Literal["position", "velocity", "mean_velocity"]
+RESIDUALS: tuple[str, ...] = ("position", "velocity", "mean_velocity")
 
 
 def last_velocity(
@@ -90,7 +102,8 @@ def add_prior(
     Args:
         trajectories: (B, M, F, 5) decoder outputs; ``[..., :2]`` are displacements (m) for
             ``residual="position"``, velocities (m/s) for ``"velocity"`` (integrated:
-            ``step_s * cumsum`` over F).
+            ``step_s * cumsum`` over F) and mean velocities (m/s) over ``[0, t_f]`` for
+            ``"mean_velocity"`` (times ``t_f = (f + 1) step_s``).
         prior: (B, F, 2) the prior added to every mode's means (m), or None (no prior).
         step_s: period of the future steps (s).
 
@@ -100,6 +113,10 @@ def add_prior(
     means = trajectories[..., :2]
     if residual == "velocity":
         means = step_s * torch.cumsum(means, dim=2)
+    elif residual == "mean_velocity":
+        steps = means.shape[2]
+        times = torch.arange(1, steps + 1, device=means.device, dtype=means.dtype) * step_s
+        means = means * times[:, None]
     elif prior is None:
         return trajectories
     if prior is not None:

@@ -77,6 +77,7 @@ class HLTPTeacher(HLTPModel):
             c.output_scale,
             c.sigma_floor,
             c.rho_limit,
+            c.step_embedding_init,
         )
         self._start_at_prior(self.decoder.output)
 
