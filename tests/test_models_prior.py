@@ -124,6 +124,11 @@ def test_velocity_residuals_are_integrated_over_the_steps():
     assert torch.allclose(add_prior(decoded, None, "velocity", 0.2)[0, 0, :, 0], expected_x)
     # "mean_velocity": 1 m/s on average since now, times t_f: also 0.2, 0.4, ... m
     assert torch.allclose(add_prior(decoded, prior, "mean_velocity", 0.2)[0, 3, :, 0], expected_x)
+    # "mean_acceleration": 1 m/s^2 on average since now, times t_f^2 / 2
+    expected_accel = 0.5 * (0.2 * torch.arange(1, 6, dtype=torch.float32)) ** 2
+    assert torch.allclose(
+        add_prior(decoded, prior, "mean_acceleration", 0.2)[0, 3, :, 0], expected_accel
+    )
     # "position": added as they are
     assert torch.allclose(add_prior(decoded, prior, "position")[0, 0, :, 0], torch.ones(5))
 
@@ -142,7 +147,7 @@ def test_the_first_step_offset_is_small_with_velocity_residuals():
 def test_configs_saved_before_the_residual_read_as_displacements():
     saved = ModelConfig(kind="student", history_steps=8, swa_window=(16, 24),
                         swa_stride=(4, 6)).to_dict()  # fmt: skip
-    assert saved["residual"] == "mean_velocity"
+    assert saved["residual"] == "velocity"
     del saved["residual"]
     assert ModelConfig.from_dict(saved).residual == "position"
     with pytest.raises(ConfigError, match="residual"):

@@ -3,7 +3,7 @@
 Three students of the same architecture, trained without a teacher (so the teacher's quality
 does not enter), every seed: the paper's absolute offsets (``prior=none``), offsets from the
 constant-velocity prior (``residual=position``) and integrated velocity corrections on the
-prior (``residual=velocity``; the default is now ``mean_velocity``, docs/models.md); constant velocity as the reference.
+prior (``residual=velocity``, the students' default; docs/models.md); constant velocity as the reference.
 Tables (``OUT/parametrisation.md``, ``.csv``, ``_2.csv``): RMSE per horizon of the most likely
 mode and of the best of 9 modes, mean ± sd over seeds.
 

@@ -108,7 +108,7 @@ VARIANTS: dict[str, Variant] = {
         Variant(
             "student-none-velocity",
             "student",
-            "constant-velocity prior + integrated velocities",
+            "constant-velocity prior + integrated velocities (default)",
             overrides=("distill.modulation=none", "model.overrides.residual=velocity"),
         ),
     )

@@ -100,9 +100,11 @@ class ModelConfig:
         prior: what the decoders' means are relative to (:mod:`hltp.models.prior`):
             ``"constant_velocity"`` (default) the target's constant-velocity extrapolation,
             ``"none"`` the paper's absolute offsets from the target's position now.
-        residual: what the decoders' mean outputs are: ``"mean_velocity"`` (default) each step's
-            mean velocity since now (m/s) times its time, ``"velocity"`` velocities (m/s)
-            integrated over the future steps, ``"position"`` displacements (m)
+        residual: what the decoders' mean outputs are: ``"velocity"`` (default; the registered
+            teacher uses ``"mean_acceleration"``) velocities (m/s) integrated over the future
+            steps, ``"mean_acceleration"`` each step's mean acceleration since now (m/s^2)
+            times half its time squared, ``"mean_velocity"`` its mean velocity (m/s) times
+            its time, ``"position"`` displacements (m)
             (:mod:`hltp.models.prior`).
         step_s: period of the history and future steps (s), 0.2 at the protocol's 5 Hz;
             used by the prior and the integration.
@@ -144,7 +146,7 @@ class ModelConfig:
     decoder_chunk: int = 1
     dropout: float = 0.1
     prior: TrajectoryPrior = "constant_velocity"
-    residual: Residual = "mean_velocity"
+    residual: Residual = "velocity"
     step_s: float = 0.2
 
     def __post_init__(self) -> None:

@@ -10,7 +10,8 @@ only has to learn how the motion departs from constant velocity.
 
 What the decoder's mean outputs are (``residual``):
 
-* ``"velocity"``: velocity corrections (m/s), integrated over the future steps,
+* ``"velocity"`` (the default; the registered students use it): velocity corrections (m/s),
+  integrated over the future steps,
 
       mu(t_f) = v_last * t_f + step_s * sum_{k <= f} output_scale * raw_k,  t_f = (f + 1) step_s
 
@@ -19,8 +20,7 @@ What the decoder's mean outputs are (``residual``):
   corrects the speed instead of shifting the whole track: measured on the demo's teacher with
   ``"position"``, the offset was 1.6 m at 0.2 s as at 2 s, and its 1 s RMSE 4x constant
   velocity's.
-* ``"mean_velocity"`` (the default since it was measured against ``"velocity"`` on the
-  demo's teacher, docs/results): each step's output is the mean velocity correction (m/s) over
+* ``"mean_velocity"``: each step's output is the mean velocity correction (m/s) over
   ``[0, t_f]``, scaled by the time,
 
       mu(t_f) = v_last * t_f + t_f * output_scale * raw_f
@@ -31,6 +31,14 @@ What the decoder's mean outputs are (``residual``):
   of ``raw_24``, so early training puts the correction the 5 s horizon needs into the first
   steps (measured on the demo's teacher: the first step's correction varied 5.6x as much
   across scenes as the truth's).
+* ``"mean_acceleration"`` (the registered teacher's; measured against the others on the
+  demo's teacher and student, docs/results "The teacher's first second"): each step's
+  output is the mean acceleration (m/s^2) over ``[0, t_f]``,
+
+      mu(t_f) = v_last * t_f + t_f^2 / 2 * output_scale * raw_f
+
+  As with ``"mean_velocity"`` step f's output moves step f alone; an output constant over the
+  steps is a constant acceleration, its offset at 0.2 s a 625th of the one at 5 s.
 * ``"position"``: displacements (m) added as they are, ``mu(t_f) = v_last * t_f + output_scale
   * raw_f`` (this project's first parametrisation; checkpoints saved without ``residual`` read
   as it).
@@ -51,8 +59,8 @@ import torch
 
 TrajectoryPrior = Literal["none", "constant_velocity"]
 TRAJECTORY_PRIORS: tuple[str, ...] = ("none", "constant_velocity")
-Residual = Literal["position", "velocity", "mean_velocity"]
-RESIDUALS: tuple[str, ...] = ("position", "velocity", "mean_velocity")
+Residual = Literal["position", "velocity", "mean_velocity", "mean_acceleration"]
+RESIDUALS: tuple[str, ...] = ("position", "velocity", "mean_velocity", "mean_acceleration")
 
 
 def last_velocity(
@@ -102,8 +110,9 @@ def add_prior(
     Args:
         trajectories: (B, M, F, 5) decoder outputs; ``[..., :2]`` are displacements (m) for
             ``residual="position"``, velocities (m/s) for ``"velocity"`` (integrated:
-            ``step_s * cumsum`` over F) and mean velocities (m/s) over ``[0, t_f]`` for
-            ``"mean_velocity"`` (times ``t_f = (f + 1) step_s``).
+            ``step_s * cumsum`` over F), mean velocities (m/s) over ``[0, t_f]`` for
+            ``"mean_velocity"`` (times ``t_f = (f + 1) step_s``) and mean accelerations
+            (m/s^2) for ``"mean_acceleration"`` (times ``t_f^2 / 2``).
         prior: (B, F, 2) the prior added to every mode's means (m), or None (no prior).
         step_s: period of the future steps (s).
 
@@ -113,10 +122,11 @@ def add_prior(
     means = trajectories[..., :2]
     if residual == "velocity":
         means = step_s * torch.cumsum(means, dim=2)
-    elif residual == "mean_velocity":
+    elif residual in ("mean_velocity", "mean_acceleration"):
         steps = means.shape[2]
         times = torch.arange(1, steps + 1, device=means.device, dtype=means.dtype) * step_s
-        means = means * times[:, None]
+        factor = times if residual == "mean_velocity" else 0.5 * times**2
+        means = means * factor[:, None]
     elif prior is None:
         return trajectories
     if prior is not None:

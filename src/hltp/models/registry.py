@@ -36,9 +36,13 @@ TEACHER_CONFIG = ModelConfig(
     swa_window=(32, 24),
     swa_stride=(8, 6),
     dropout=0.1,
+    residual="mean_acceleration",
 )
 """The teacher: 3 s of history; SWA map 64 x 48 (16 steps x 4 heads, 48 columns), the
-paper's best windows 32 x 24 with strides 8 / 6 (z = 5)."""
+paper's best windows 32 x 24 with strides 8 / 6 (z = 5). Its means are mean accelerations on
+the constant-velocity prior (``residual="mean_acceleration"``; the students keep integrated
+velocities): measured on the demo's teacher, 1 s RMSE 0.28 m against 0.51 m, level from 2 s
+on, where for the teacher-free student it was 0.03 m worse (docs/results)."""
 
 STUDENT_CONFIG = ModelConfig(
     kind="student",
