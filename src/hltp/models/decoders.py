@@ -92,10 +92,18 @@ class TransformerMultimodalDecoder(nn.Module):
     hidden state); a transformer decoder (self-attention over the F tokens of a mode,
     cross-attention to the hidden states I) and ``Linear(E, 5)``.
 
+    The paper does not say how P starts. Started as N(0, 0.02^2) noise it is a few percent of
+    a token beside ``W_c I_last``, the F tokens of a mode are nearly alike and so are their
+    outputs (measured on the demo's trained teacher: its corrections varied by 0.03 m/s
+    across the 25 steps of a scene, the truth's by 0.53 m/s). The default starts P at the
+    unit-amplitude sine-cosine code, so the steps are told apart from the first update on
+    (docs/models.md, docs/results "The teacher's first second").
+
     Args:
         width: E; future_steps: F; multimodal: 9 modes or 1.
         layers, heads, ff, dropout: of the transformer decoder.
         output_scale, sigma_floor, rho_limit: see :func:`gaussian_params`.
+        step_init: how P starts (:func:`initial_step_embedding`).
 
     ``forward(hidden (B, T, E)) -> (B, M, F, 5)``.
     """
