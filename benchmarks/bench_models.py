@@ -18,7 +18,11 @@ the best run in brackets; the load average is printed with them.
 Usage::
 
     python benchmarks/bench_models.py [--threads 2] [--repeats 200] [--json out.json]
-        [--models "student;student-s;teacher;student:decoder_chunk=1"]
+        [--models "student;student-s;teacher;student:decoder_chunk=1"] [--derived-baseline]
+
+``--derived-baseline`` adds "eager-nocache" rows: the same model, same run, with the
+tensors derived from the weights alone recomputed on every call (``hltp.models.derived``),
+as before they were kept between inference calls; the ratio is the cache's gain.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from pathlib import Path
 import torch
 
 from hltp.models import build_model
+from hltp.models.derived import derived_cache_disabled
 from hltp.samples.batch import SceneBatch
 
 RELEASED_STUDENT = {"batch1_ms": 2.7, "batch128_ms": 290.0}
@@ -138,7 +143,13 @@ def bench_model(spec: str, args: argparse.Namespace, workdir: Path) -> list[dict
         with torch.inference_mode():
             b1 = timed(functools.partial(model, one), args.repeats)
             b128 = timed(functools.partial(model, many), max(5, args.repeats // 10))
+            if args.derived_baseline:
+                with derived_cache_disabled():
+                    b1_fresh = timed(functools.partial(model, one), args.repeats)
+                    b128_fresh = timed(functools.partial(model, many), max(5, args.repeats // 10))
         rows.append(row(label, "eager", occupancy, b1, b128))
+        if args.derived_baseline:
+            rows.append(row(label, "eager-nocache", occupancy, b1_fresh, b128_fresh))
         if name.startswith("student") and not args.no_onnx:
             from hltp.models.export import export_onnx, onnx_session, run_onnx
 
@@ -175,6 +186,12 @@ def main() -> None:
     parser.add_argument(
         "--no-onnx", action="store_true", help="skip the exported (ONNX Runtime) runs"
     )
+    parser.add_argument(
+        "--derived-baseline",
+        action="store_true",
+        help="also time eager inference with the weight-derived tensors recomputed on every "
+        "call (hltp.models.derived), the code path before they were cached",
+    )
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -194,12 +211,12 @@ def main() -> None:
     )
     width = max(10, *(len(r["model"]) for r in rows))
     print(
-        f"{'model':<{width}} {'runtime':<12} {'scenes':<8} {'batch 1 ms':>16} "
+        f"{'model':<{width}} {'runtime':<14} {'scenes':<8} {'batch 1 ms':>16} "
         f"{'batch 128 ms':>16} {'scenes/s':>15}"
     )
     for r in rows:
         print(
-            f"{r['model']:<{width}} {r['runtime']:<12} {r['scenes']:<8} "
+            f"{r['model']:<{width}} {r['runtime']:<14} {r['scenes']:<8} "
             f"{r['batch1_ms']:>7.3f} ({r['batch1_best_ms']:>6.3f}) "
             f"{r['batch128_ms']:>7.1f} ({r['batch128_best_ms']:>6.1f}) "
             f"{r['scenes_per_s']:>6.0f} ({r['scenes_per_s_best']:>6.0f})"

@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from hltp.models.common import NUM_LAT, NUM_LON, maneuver_onehots
+from hltp.models.derived import DerivedTensors
 from hltp.models.recurrent import run_recurrent
 from hltp.models.transformer_layers import run_decoder
 
@@ -152,7 +153,7 @@ class TransformerMultimodalDecoder(nn.Module):
         return gaussian_params(raw, *self.scales)
 
 
-class GRUMultimodalDecoder(nn.Module):
+class GRUMultimodalDecoder(DerivedTensors):
     """The student's GRU decoder.
 
     The GRU runs over ``R = ceil(F / chunk)`` recurrent steps; each emits ``chunk``
@@ -164,7 +165,9 @@ class GRUMultimodalDecoder(nn.Module):
     (learned; a single table for the single-mode decoder), mapped to the GRU input width
     together with the mode's one-hot, then ELU, the GRU and the output map. (Linear maps
     commute with the mixture, so the features are projected before mixing: the same
-    function, fewer operations.)
+    function, fewer operations. The mixing weights and the maneuver terms depend on the
+    weights alone and are kept between calls while autograd is off,
+    :mod:`hltp.models.derived`.)
 
     Args:
         width: E of the encoder features; history_steps: T; future_steps: F.
@@ -210,20 +213,30 @@ class GRUMultimodalDecoder(nn.Module):
         self.gru = nn.GRU(input_size, hidden, batch_first=True)
         self.output = nn.Linear(hidden, 5 * chunk)
 
+    def _mode_terms(self) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(M, R, T) the softmax mixing weights of every mode and (M, k) its maneuver term
+        ``W_man c_m`` (None for the single-mode decoder)."""
+
+        def compute() -> tuple[torch.Tensor, torch.Tensor | None]:
+            steps = self.mixing.shape[1:]
+            if not self.multimodal:
+                return torch.softmax(self.mixing, dim=-1), None
+            table = self.mixing.reshape(self.mixing.shape[0], -1)
+            logits = (self.onehots @ table).reshape(-1, *steps)
+            return torch.softmax(logits, dim=-1), self.maneuver(self.onehots)
+
+        if not self.multimodal:
+            return self.derived("mode_terms", (self.mixing,), compute)
+        sources = (self.mixing, self.onehots, self.maneuver.weight)
+        return self.derived("mode_terms", sources, compute)
+
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         b = features.shape[0]
-        steps = self.mixing.shape[1:]
-        if self.multimodal:
-            logits = (self.onehots @ self.mixing.reshape(self.mixing.shape[0], -1)).reshape(
-                -1, *steps
-            )
-        else:
-            logits = self.mixing
-        weights = torch.softmax(logits, dim=-1)  # (M, R, T)
+        weights, maneuver = self._mode_terms()  # (M, R, T), (M, k)
         projected = self.context(features)  # (B, T, k)
         inputs = torch.einsum("mrt,btk->bmrk", weights.to(projected.dtype), projected)
-        if self.multimodal:
-            inputs = inputs + self.maneuver(self.onehots)[None, :, None, :].to(inputs.dtype)
+        if maneuver is not None:
+            inputs = inputs + maneuver[None, :, None, :].to(inputs.dtype)
         modes, recurrent = inputs.shape[1], inputs.shape[2]
         flat = self.activation(inputs).reshape(b * modes, recurrent, -1)
         h0 = flat.new_zeros(1, b * modes, self.hidden)

@@ -46,6 +46,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from hltp.models.common import masked_softmax, tanh_
+from hltp.models.derived import DerivedTensors
 
 
 def window_offsets(
@@ -133,7 +134,7 @@ def shift_window_scores_reference(
     return out.reshape(batch, steps, heads, slots)
 
 
-class _TargetToSceneAttention(nn.Module):
+class _TargetToSceneAttention(DerivedTensors):
     """Shared projections and skip connection of the SWA and the classical MHA.
 
     Args:
@@ -144,6 +145,9 @@ class _TargetToSceneAttention(nn.Module):
         value_hidden: if given, V is an MLP ``Linear(value_dim, value_hidden) - ELU -
             Linear(value_hidden, H*D)`` (used on the 4 raw channels of S~); else one Linear.
         dropout: on the output projection.
+
+    The tensors computed from the weights alone (the SWA gate, the folded maps of
+    ``through``) are kept between calls while autograd is off (:mod:`hltp.models.derived`).
     """
 
     output: nn.Linear  # W_o, defined by each subclass
@@ -176,6 +180,33 @@ class _TargetToSceneAttention(nn.Module):
     def _gate(self) -> torch.Tensor | None:
         """(T, H, D) multiplier of the queries inside the scores (None: plain dot product)."""
         return None
+
+    def _folded(
+        self, through: nn.Linear
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The key and value maps composed with ``through`` (P): ``W^K P_w`` as (H, D, C),
+        ``W^K P_b + b^K`` as (H, D), ``W^V P_w`` (H*D, C) and ``W^V P_b + b^V`` (H*D,)."""
+        if not isinstance(self.value, nn.Linear):
+            raise TypeError("a folded projection needs a linear value map")
+        value = self.value
+        h, d = self.num_heads, self.head_dim
+
+        def fold() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+            w_key = (self.key.weight @ through.weight).reshape(h, d, -1)
+            b_key = (self.key.weight @ through.bias + self.key.bias).reshape(h, d)
+            w_value = value.weight @ through.weight
+            b_value = value.weight @ through.bias + value.bias
+            return w_key, b_key, w_value, b_value
+
+        sources = (
+            self.key.weight,
+            self.key.bias,
+            value.weight,
+            value.bias,
+            through.weight,
+            through.bias,
+        )
+        return self.derived("folded", sources, fold)
 
     def _combine(self, weights: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
         """(B, T, H, S) weights, (B, T, S, H, D) values -> (B, T, C_out) before W_o."""
@@ -216,20 +247,13 @@ class _TargetToSceneAttention(nn.Module):
             scores = torch.einsum("bthd,bsthd->bths", q, k)
             v = self.value(value_in.transpose(1, 2).contiguous())  # (B, T, S, H*D)
         else:
-            if not isinstance(self.value, nn.Linear):
-                raise TypeError("a folded projection needs a linear value map")
-            w_key = (self.key.weight @ through.weight).reshape(h, d, -1)  # (H, D, C)
-            b_key = (self.key.weight @ through.bias + self.key.bias).reshape(h, d)
+            w_key, b_key, w_value, b_value = self._folded(through)
             q_in = torch.einsum("bthd,hdc->bthc", q, w_key.to(q.dtype))
             values_t = value_in.transpose(1, 2).contiguous()  # (B, T, S, C)
             keys_t = values_t if key_in is value_in else key_in.transpose(1, 2)
             scores = torch.matmul(q_in, keys_t.to(q_in.dtype).transpose(2, 3))  # (B, T, H, S)
             scores = scores + (q * b_key.to(q.dtype)).sum(dim=-1, keepdim=True)
-            v = F.linear(
-                values_t,
-                self.value.weight @ through.weight,
-                self.value.weight @ through.bias + self.value.bias,
-            )
+            v = F.linear(values_t, w_value, b_value)
         scores = scores / math.sqrt(d)
         weights = masked_softmax(scores, mask.permute(0, 2, 1)[:, :, None, :], dim=-1)
         out = self.output(self._combine(weights, v.reshape(b, t, s, h, d)))
@@ -277,8 +301,12 @@ class ShiftWindowAttention(_TargetToSceneAttention):
 
     def _gate(self) -> torch.Tensor:
         """G = sum_w W_a[w] 1_w as (T, H, D)."""
-        gate = torch.einsum("w,wld->ld", self.window_weights, self.window_indicator)
-        return gate.reshape(self.history_steps, self.num_heads, self.head_dim)
+
+        def gate() -> torch.Tensor:
+            g = torch.einsum("w,wld->ld", self.window_weights, self.window_indicator)
+            return g.reshape(self.history_steps, self.num_heads, self.head_dim)
+
+        return self.derived("gate", (self.window_weights, self.window_indicator), gate)
 
     def _combine(self, weights: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
         # sum over heads and slots of weight * tanh(V) as one batched (1 x S*H) @ (S*H x D)
