@@ -5,7 +5,9 @@ get used to make training many times slower. This benchmark starts such a proces
 Python loop spinning on one core), then times the same short ``hltp train`` run (a fixed
 number of batches, no validation) with the default ``--threads`` (``auto``) and with
 ``--threads 1``, alternating, and prints the wall times and their ratio. The same pair is
-timed without the busy process first, for reference. Wall time is the whole command,
+timed without the busy process first, for reference. A third setting, the default threads
+with ``OMP_WAIT_POLICY=PASSIVE`` (what ``hltp`` forced before it left the wait policy to the
+user), is timed in the same alternation; ``--no-passive`` skips it. Wall time is the whole command,
 start-up included; a ratio below 1.5 meets the goal "no slower than ``--threads 1``, within
 1.5x".
 
@@ -40,9 +42,12 @@ def spin(stop_at: float) -> None:
         x += 1
 
 
-def train_seconds(cache: Path, out: Path, model: str, threads: str, batches: int) -> float:
+def train_seconds(
+    cache: Path, out: Path, model: str, threads: str, batches: int, wait_policy: str | None = None
+) -> float:
     """Wall time of one ``hltp train`` of ``batches`` optimiser steps on batches of 128 (no
-    validation), start-up included."""
+    validation), start-up included; ``wait_policy``: ``OMP_WAIT_POLICY`` for the run (None:
+    unset, OpenMP's default)."""
     command = [
         sys.executable,
         "-m",
@@ -71,6 +76,8 @@ def train_seconds(cache: Path, out: Path, model: str, threads: str, batches: int
     if model == "student":
         command += ["--set", "distill.modulation=none"]
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if wait_policy is not None:
+        env["OMP_WAIT_POLICY"] = wait_policy
     start = time.perf_counter()
     done = subprocess.run(command, env=env, capture_output=True, text=True, check=False)
     seconds = time.perf_counter() - start
@@ -82,14 +89,18 @@ def train_seconds(cache: Path, out: Path, model: str, threads: str, batches: int
 def timed_pair(
     cache: Path, root: Path, args: argparse.Namespace, label: str
 ) -> dict[str, list[float]]:
-    """Alternating runs with the default threads and with one thread."""
-    times: dict[str, list[float]] = {"auto": [], "1": []}
+    """Alternating runs with the default threads, one thread and (unless ``--no-passive``) the
+    default threads with passive OpenMP waiting; keyed ``auto``, ``1``, ``auto passive``."""
+    settings = [("auto", "auto", None), ("1", "1", None)]
+    if not args.no_passive:
+        settings.append(("auto passive", "auto", "PASSIVE"))
+    times: dict[str, list[float]] = {key: [] for key, _, _ in settings}
     for repeat in range(args.repeats):
-        for threads in ("auto", "1"):
-            out = root / f"{label}-{threads}-{repeat}"
-            seconds = train_seconds(cache, out, args.model, threads, args.batches)
-            times[threads].append(seconds)
-            print(f"  {label:<9} --threads {threads:<4}  {seconds:6.1f} s", flush=True)
+        for key, threads, policy in settings:
+            out = root / f"{label}-{key.replace(' ', '-')}-{repeat}"
+            seconds = train_seconds(cache, out, args.model, threads, args.batches, policy)
+            times[key].append(seconds)
+            print(f"  {label:<9} --threads {key:<13} {seconds:6.1f} s", flush=True)
     return times
 
 
@@ -103,6 +114,11 @@ def main() -> None:
         "--already-busy",
         action="store_true",
         help="another job already keeps one core busy: time only that condition, no spinner",
+    )
+    parser.add_argument(
+        "--no-passive",
+        action="store_true",
+        help="skip the runs with OMP_WAIT_POLICY=PASSIVE (the wait policy hltp used to force)",
     )
     args = parser.parse_args()
     print(f"{os.cpu_count()} cores; hltp train {args.model}, {args.batches} batches of 128")
@@ -122,12 +138,20 @@ def main() -> None:
             finally:
                 busy.terminate()
                 busy.join()
-    print("\nmedian wall time (s)   --threads auto  --threads 1  auto / 1")
+    print(
+        "\nmedian wall time (s)   --threads auto  --threads 1  auto / 1"
+        "  auto, PASSIVE  auto / auto, PASSIVE"
+    )
     summary: dict[str, dict[str, float]] = {}
     for label, times in results.items():
         auto, one = statistics.median(times["auto"]), statistics.median(times["1"])
         summary[label] = {"auto_s": auto, "one_s": one, "ratio": auto / one}
-        print(f"{label:<22} {auto:14.1f} {one:12.1f} {auto / one:9.2f}")
+        line = f"{label:<22} {auto:14.1f} {one:12.1f} {auto / one:9.2f}"
+        if "auto passive" in times:
+            passive = statistics.median(times["auto passive"])
+            summary[label] |= {"auto_passive_s": passive, "ratio_to_passive": auto / passive}
+            line += f" {passive:14.1f} {auto / passive:21.2f}"
+        print(line)
     ratio = summary["one busy"]["ratio"]
     verdict = "meets" if ratio <= 1.5 else "misses"
     print(f"\nwith one core busy the default is {ratio:.2f}x --threads 1: {verdict} the 1.5x goal")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import os
 
 import pytest
 import torch
@@ -81,5 +82,20 @@ def test_cli_applies_threads_and_refuses_bad_ones(capsys):
             main(["evaluate", "--threads", "0", "--baseline", "cv", "--data", "x"])
         assert exc.value.code == 2
         assert "positive integer or 'auto'" in capsys.readouterr().err
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_cli_leaves_the_openmp_wait_policy_to_the_user(monkeypatch):
+    # forcing PASSIVE made training and inference 2.6-4x slower on an idle 2-core machine
+    # (runtime's docstring); the CLI must not set it, and must keep the user's value
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    before = torch.get_num_threads()
+    try:
+        main(["evaluate", "--threads", "1", "--baseline", "cv", "--data", "does-not-exist"])
+        assert "OMP_WAIT_POLICY" not in os.environ
+        monkeypatch.setenv("OMP_WAIT_POLICY", "PASSIVE")
+        main(["evaluate", "--threads", "1", "--baseline", "cv", "--data", "does-not-exist"])
+        assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
     finally:
         torch.set_num_threads(before)

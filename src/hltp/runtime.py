@@ -1,21 +1,27 @@
 """CPU threads for the commands that compute (train, evaluate, predict, plot, demo,
 experiment).
 
-PyTorch's CPU kernels run on OpenMP threads that, by default, spin while they wait for
-work. On a machine whose cores are shared with other processes a spinning thread holds a
-core another thread needs: measured on a 2-core machine with one core kept busy by another
-process, a student training step with 2 threads ran at 85 scenes/s against 1,304 with 1
-thread. Two measures, both overridable:
+PyTorch's CPU kernels run on OpenMP threads that, by default, spin for a while before they
+sleep when they wait for work. On a machine whose cores are shared with other processes,
+more threads than idle cores is what hurts: measured on a 2-core machine with one core kept
+busy by another process, a student training step with 2 threads ran at 85 scenes/s against
+1,304 with 1 thread. So the default thread count (``--threads auto``) is the number of cores
+of this process's affinity mask that are idle when the command starts, measured from
+``/proc/stat`` over a quarter of a second, at least 1 (:func:`idle_cores`). A user who knows
+better passes ``--threads N``.
 
-* ``OMP_WAIT_POLICY=PASSIVE`` (waiting threads sleep) is set by the ``hltp`` command before
-  torch loads, unless the user set it (:func:`prefer_passive_openmp`);
-* the default thread count (``--threads auto``) is the number of cores of this process's
-  affinity mask that are idle when the command starts, measured from ``/proc/stat`` over a
-  quarter of a second, at least 1 (:func:`idle_cores`). A user who knows better passes
-  ``--threads N``.
+The OpenMP wait policy is left to the user (``OMP_WAIT_POLICY``, read when torch loads).
+Forcing ``PASSIVE`` (threads sleep at once), as earlier versions did, helps only where more
+threads run than cores are free, and it makes every parallel region wake a sleeping thread:
+on an idle 2-core AMD EPYC (Zen 4), 150 student training steps took 44.6 s with 2 passive
+threads against 33.0 s with OpenMP's default policy (``benchmarks/bench_threads.py``, both in
+one run; 1 thread: 42.6 s), and the student's batch-1 inference 6.0-6.9 ms against 1.5-2.1
+ms (``OMP_WAIT_POLICY=PASSIVE python benchmarks/bench_models.py`` against the same without
+it). With one core busy elsewhere ``auto`` takes 1 thread and the policy does not matter
+(41.1 against 41.3 s). Set ``OMP_WAIT_POLICY=PASSIVE`` yourself where a run's threads share
+cores with jobs that start after it.
 
-Nothing here imports torch at module level, so the CLI can call
-:func:`prefer_passive_openmp` first.
+Nothing here imports torch at module level.
 """
 
 from __future__ import annotations
@@ -29,12 +35,6 @@ from pathlib import Path
 from hltp.errors import ConfigError
 
 AUTO = "auto"
-
-
-def prefer_passive_openmp() -> None:
-    """Make OpenMP threads sleep while waiting, unless ``OMP_WAIT_POLICY`` is set already.
-    Effective only before torch is imported."""
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def available_cores() -> int:
@@ -117,6 +117,6 @@ def add_threads_argument(parser: argparse.ArgumentParser) -> None:
         metavar="N|auto",
         help=(
             "CPU threads (default auto: the cores idle when the command starts, at least 1; "
-            "waiting threads sleep unless OMP_WAIT_POLICY is set)"
+            "the OpenMP wait policy is OMP_WAIT_POLICY's)"
         ),
     )

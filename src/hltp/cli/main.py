@@ -25,7 +25,7 @@ from typing import NoReturn
 
 from hltp import __version__
 from hltp.errors import HltpError
-from hltp.runtime import add_threads_argument, apply_threads, prefer_passive_openmp
+from hltp.runtime import add_threads_argument, apply_threads
 
 SUBCOMMANDS: tuple[str, ...] = (
     "convert",
@@ -154,7 +154,6 @@ def one_line(message: str) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``hltp`` command; returns the process exit code."""
-    prefer_passive_openmp()  # before anything imports torch
     parser = build_parser()
     args = parse_command_line(parser, argv)
     if not getattr(args, "func", None):
