@@ -23,6 +23,13 @@ Usage::
 ``--derived-baseline`` adds "eager-nocache" rows: the same model, same run, with the
 tensors derived from the weights alone recomputed on every call (``hltp.models.derived``),
 as before they were kept between inference calls; the ratio is the cache's gain.
+
+The physical anchor, for the students: their inference FLOPs per scene (counted by
+``torch.utils.flop_counter`` on the batch of 128, recurrent layers included) and what this
+CPU's ``torch.mm`` reaches at their dominant shapes (the value map over every slot and step,
+one step of the per-vehicle GRU). Their ratio is the most scenes/s the model's arithmetic
+allows at that rate; the achieved share is the eager throughput against it. A goal above
+the cap needs fewer FLOPs or faster arithmetic, not less overhead.
 """
 
 from __future__ import annotations
@@ -120,6 +127,79 @@ def row(
     )
 
 
+def _recurrent_shapes(model: torch.nn.Module) -> tuple[list[tuple[torch.nn.Module, tuple]], list]:
+    """Forward hooks that record each LSTM/GRU call's (module, input shape); remove them after."""
+    calls: list[tuple[torch.nn.Module, tuple]] = []
+    handles = [
+        m.register_forward_hook(lambda mod, args, out: calls.append((mod, tuple(args[0].shape))))
+        for m in model.modules()
+        if isinstance(m, torch.nn.LSTM | torch.nn.GRU)
+    ]
+    return calls, handles
+
+
+@functools.cache
+def counter_sees_recurrent() -> bool:
+    """Whether ``FlopCounterMode`` counts a CPU GRU's matrix products under inference mode
+    (it does where the layer runs as ATen's decomposition; not where it is one fused op)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    probe = torch.nn.GRU(2, 2, batch_first=True)
+    counter = FlopCounterMode(display=False)
+    with torch.inference_mode(), counter:
+        probe(torch.zeros(1, 1, 2))
+    return counter.get_total_flops() > 0
+
+
+def inference_flops_per_scene(model: torch.nn.Module, batch: SceneBatch) -> float:
+    """Forward FLOPs per scene of ``model`` on ``batch`` (matrix products; the recurrent
+    layers added from their input shapes where the counter does not see them)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    calls, handles = _recurrent_shapes(model)
+    counter = FlopCounterMode(display=False)
+    try:
+        with torch.inference_mode(), counter:
+            model(batch)
+    finally:
+        for handle in handles:
+            handle.remove()
+    total = float(counter.get_total_flops())
+    if not counter_sees_recurrent():
+        for module, (sequences, steps, inputs) in calls:
+            gates = 4 if isinstance(module, torch.nn.LSTM) else 3
+            hidden = module.hidden_size
+            total += 2.0 * sequences * steps * gates * hidden * (inputs + hidden)
+    return total / len(batch.visual)
+
+
+def matmul_limit(shapes: list[tuple[int, int, int]], seconds: float = 0.5) -> float:
+    """Best FLOP/s of ``torch.mm`` over (rows, k, n) products, each run for ``seconds``."""
+    best = 0.0
+    for rows, k, n in shapes:
+        a, b = torch.randn(rows, k), torch.randn(k, n)
+        for _ in range(3):
+            a @ b
+        runs, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            a @ b
+            runs += 1
+        best = max(best, 2.0 * rows * k * n * runs / (time.perf_counter() - start))
+    return best
+
+
+def student_shapes(model: torch.nn.Module, batch: SceneBatch) -> list[tuple[int, int, int]]:
+    """The student's dominant products on ``batch``: the value map over every (slot, step)
+    and one step of the per-vehicle GRU over every slot."""
+    c = model.config  # type: ignore[attr-defined]
+    scenes, slots = batch.vehicle_mask.shape
+    width = c.num_heads * c.head_dim
+    return [
+        (scenes * slots * c.history_steps, c.rnn_hidden, width),
+        (scenes * slots, c.rnn_hidden, 3 * c.rnn_hidden),
+    ]
+
+
 def parse_model(spec: str) -> tuple[str, dict]:
     """``"student"`` or ``"student:decoder_chunk=1,attention=mha"`` -> (name, overrides)."""
     name, _, rest = spec.strip().partition(":")
@@ -148,6 +228,15 @@ def bench_model(spec: str, args: argparse.Namespace, workdir: Path) -> list[dict
                     b1_fresh = timed(functools.partial(model, one), args.repeats)
                     b128_fresh = timed(functools.partial(model, many), max(5, args.repeats // 10))
         rows.append(row(label, "eager", occupancy, b1, b128))
+        if name.startswith("student"):
+            flops = inference_flops_per_scene(model, many)
+            limit = matmul_limit(student_shapes(model, many))
+            rows[-1] |= {
+                "mflop_per_scene": flops / 1e6,
+                "matmul_gflops": limit / 1e9,
+                "cap_scenes_per_s": limit / flops,
+                "achieved_share": rows[-1]["scenes_per_s"] * flops / limit,
+            }
         if args.derived_baseline:
             rows.append(row(label, "eager-nocache", occupancy, b1_fresh, b128_fresh))
         if name.startswith("student") and not args.no_onnx:
@@ -220,6 +309,22 @@ def main() -> None:
             f"{r['batch1_ms']:>7.3f} ({r['batch1_best_ms']:>6.3f}) "
             f"{r['batch128_ms']:>7.1f} ({r['batch128_best_ms']:>6.1f}) "
             f"{r['scenes_per_s']:>6.0f} ({r['scenes_per_s_best']:>6.0f})"
+        )
+    anchored = [r for r in rows if "mflop_per_scene" in r]
+    if anchored:
+        print(
+            f"\n{'model':<{width}} {'scenes':<8} {'MFLOP/scene':>11} {'mm GFLOP/s':>10} "
+            f"{'cap scenes/s':>12} {'eager share':>11}"
+        )
+        for r in anchored:
+            print(
+                f"{r['model']:<{width}} {r['scenes']:<8} {r['mflop_per_scene']:>11.1f} "
+                f"{r['matmul_gflops']:>10.1f} {r['cap_scenes_per_s']:>12.0f} "
+                f"{100 * r['achieved_share']:>10.0f}%"
+            )
+        print(
+            "cap: the scenes/s the model's FLOPs allow at this CPU's torch.mm rate at its "
+            "dominant shapes (batch 128); share: the eager throughput against it"
         )
     ref = RELEASED_STUDENT
     print(

@@ -194,18 +194,13 @@ def matmul_limit(batch: int, width: int = 128, ff: int = 256, seconds: float = 1
     """FLOP/s of ``torch.mm`` at the teacher's dominant shapes (the decoder's 225 tokens per
     scene times the batch, against E x 3E, E x E, E x ff and ff x E weights): the best of
     the shapes, the physical anchor for its step."""
+    # imported here: the reference-code subprocesses of this script never need it, and
+    # bench_models imports modules an older reference source may lack
+    from bench_models import matmul_limit as mm_rate
+
     rows = batch * 225
-    best = 0.0
-    for k, n in ((width, 3 * width), (width, width), (width, ff), (ff, width)):
-        a, b = torch.randn(rows, k), torch.randn(k, n)
-        for _ in range(2):
-            a @ b
-        runs, start = 0, time.perf_counter()
-        while time.perf_counter() - start < seconds:
-            a @ b
-            runs += 1
-        best = max(best, 2 * rows * k * n * runs / (time.perf_counter() - start))
-    return best
+    shapes = [(width, 3 * width), (width, width), (width, ff), (ff, width)]
+    return mm_rate([(rows, k, n) for k, n in shapes], seconds)
 
 
 def reference_source(ref: str, root: Path) -> Path:
