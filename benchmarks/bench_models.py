@@ -127,17 +127,6 @@ def row(
     )
 
 
-def _recurrent_shapes(model: torch.nn.Module) -> tuple[list[tuple[torch.nn.Module, tuple]], list]:
-    """Forward hooks that record each LSTM/GRU call's (module, input shape); remove them after."""
-    calls: list[tuple[torch.nn.Module, tuple]] = []
-    handles = [
-        m.register_forward_hook(lambda mod, args, out: calls.append((mod, tuple(args[0].shape))))
-        for m in model.modules()
-        if isinstance(m, torch.nn.LSTM | torch.nn.GRU)
-    ]
-    return calls, handles
-
-
 @functools.cache
 def counter_sees_recurrent() -> bool:
     """Whether ``FlopCounterMode`` counts a CPU GRU's matrix products under inference mode
@@ -152,25 +141,21 @@ def counter_sees_recurrent() -> bool:
 
 
 def inference_flops_per_scene(model: torch.nn.Module, batch: SceneBatch) -> float:
-    """Forward FLOPs per scene of ``model`` on ``batch`` (matrix products; the recurrent
-    layers added from their input shapes where the counter does not see them)."""
+    """Forward FLOPs per scene of ``model`` on ``batch`` (matrix products, the recurrent
+    layers' included: ``FlopCounterMode`` sees them under inference mode on the CPU).
+
+    Raises:
+        SystemExit: this torch's counter does not see a GRU's products (the figure would be
+            short by the recurrent layers).
+    """
     from torch.utils.flop_counter import FlopCounterMode
 
-    calls, handles = _recurrent_shapes(model)
-    counter = FlopCounterMode(display=False)
-    try:
-        with torch.inference_mode(), counter:
-            model(batch)
-    finally:
-        for handle in handles:
-            handle.remove()
-    total = float(counter.get_total_flops())
     if not counter_sees_recurrent():
-        for module, (sequences, steps, inputs) in calls:
-            gates = 4 if isinstance(module, torch.nn.LSTM) else 3
-            hidden = module.hidden_size
-            total += 2.0 * sequences * steps * gates * hidden * (inputs + hidden)
-    return total / len(batch.visual)
+        raise SystemExit("torch.utils.flop_counter does not count recurrent layers here")
+    counter = FlopCounterMode(display=False)
+    with torch.inference_mode(), counter:
+        model(batch)
+    return float(counter.get_total_flops()) / len(batch.visual)
 
 
 def matmul_limit(shapes: list[tuple[int, int, int]], seconds: float = 0.5) -> float:

@@ -87,8 +87,8 @@ def test_cli_applies_threads_and_refuses_bad_ones(capsys):
 
 
 def test_cli_leaves_the_openmp_wait_policy_to_the_user(monkeypatch):
-    # forcing PASSIVE made training and inference 2.6-4x slower on an idle 2-core machine
-    # (runtime's docstring); the CLI must not set it, and must keep the user's value
+    # forcing PASSIVE made training 1.35x and batch-1 inference 3-4x slower on an idle
+    # 2-core machine (runtime's docstring); the CLI must not set it, and must keep the user's value
     monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
     before = torch.get_num_threads()
     try:
