@@ -99,3 +99,32 @@ def test_cli_leaves_the_openmp_wait_policy_to_the_user(monkeypatch):
         assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
     finally:
         torch.set_num_threads(before)
+
+
+def test_cli_prints_its_own_warnings_as_one_line(tmp_path, capsys):
+    # a valid schedule that works against itself: warned before training starts, as
+    # "hltp train: warning: ...", without a source location; the missing cache still fails
+    code = main(
+        [
+            "train", "teacher", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "run"),
+            "--set", "trainer.patience=2", "--set", "optim.restart_epochs=3",
+        ]
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2
+    warning_lines = [line for line in err.splitlines() if "warning" in line]
+    assert len(warning_lines) == 1
+    assert warning_lines[0].startswith("hltp train: warning: trainer.patience=2 is shorter")
+    assert ".py:" not in err  # no file:line of Python's warning format
+    assert "no sample cache" in err
+
+
+def test_other_warnings_keep_pythons_format(capsys):
+    import warnings
+
+    from hltp.cli.main import own_warnings_as_lines
+
+    # handed on to Python's own handler (pytest.warns records what reaches it)
+    with pytest.warns(UserWarning, match="not ours"), own_warnings_as_lines("evaluate"):
+        warnings.warn("not ours", UserWarning, stacklevel=1)
+    assert "hltp evaluate: warning" not in capsys.readouterr().err

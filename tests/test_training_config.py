@@ -15,6 +15,7 @@ from hltp.training.config import (
     parse_override,
     resolve_config,
     save_config,
+    schedule_warnings,
     to_dict,
 )
 
@@ -139,3 +140,39 @@ def test_a_bad_yaml_file_is_one_line_naming_it(
     assert "\n" not in str(info.value)
     (tmp_path / "empty.yaml").write_text("")
     assert read_yaml_mapping(tmp_path / "empty.yaml", "config") == {}
+
+
+@pytest.mark.parametrize(
+    ("patience", "restart_epochs", "epochs", "limit_val", "warns"),
+    [
+        (2, 3, 12, 1.0, True),  # the SUMO distillation runs: stopped right after a restart
+        (3, 3, 12, 1.0, False),  # patience = the cycle
+        (5, 3, 12, 1.0, False),
+        (0, 3, 12, 1.0, False),  # no early stopping
+        (2, 3, 12, 0, False),  # no validation, nothing to stop on
+        (2, 12, 12, 1.0, False),  # no restart within the run
+        (1, 4, 16, 1.0, True),
+    ],
+)
+def test_schedule_warns_when_patience_is_shorter_than_the_cosine_cycle(
+    patience: int, restart_epochs: int, epochs: int, limit_val: float, warns: bool
+) -> None:
+    config = resolve_config(
+        kind="teacher",
+        overrides=[
+            f"trainer.patience={patience}",
+            f"optim.restart_epochs={restart_epochs}",
+            f"trainer.epochs={epochs}",
+            f"trainer.limit_val_batches={limit_val}",
+            "loss.pretrain_epochs=3",
+        ],
+    )
+    messages = schedule_warnings(config)
+    assert len(messages) == int(warns)
+    if warns:
+        assert f"trainer.patience={patience}" in messages[0]
+        assert f"optim.restart_epochs={restart_epochs}" in messages[0]
+
+
+def test_the_packaged_defaults_raise_no_schedule_warning() -> None:
+    assert schedule_warnings(TrainConfig()) == []

@@ -64,3 +64,8 @@ class MissingExtraError(HltpError):
 
     def __init__(self, package: str, extra: str, purpose: str) -> None:
         super().__init__(f"{purpose} needs the '{package}' package: pip install 'hltp[{extra}]'")
+
+
+class HltpWarning(UserWarning):
+    """A warning of hltp's own: the ``hltp`` command prints it as one line
+    (``hltp COMMAND: warning: ...``) on stderr, without the source location."""

@@ -20,11 +20,13 @@ import importlib
 import os
 import re
 import sys
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from typing import NoReturn
 
 from hltp import __version__
-from hltp.errors import HltpError
+from hltp.errors import HltpError, HltpWarning
 from hltp.runtime import add_threads_argument, apply_threads
 
 SUBCOMMANDS: tuple[str, ...] = (
@@ -152,6 +154,25 @@ def one_line(message: str) -> str:
     return " ".join(line.strip() for line in message.splitlines() if line.strip())
 
 
+@contextmanager
+def own_warnings_as_lines(command: str) -> Iterator[None]:
+    """Within: hltp's own warnings (:class:`~hltp.errors.HltpWarning`) print as one line,
+    ``hltp COMMAND: warning: ...`` on stderr; other warnings as Python shows them."""
+    original = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):  # type: ignore[no-untyped-def]
+        if issubclass(category, HltpWarning):
+            print(f"hltp {command}: warning: {one_line(str(message))}", file=sys.stderr)
+        else:
+            original(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = original
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``hltp`` command; returns the process exit code."""
     parser = build_parser()
@@ -162,7 +183,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if getattr(args, "threads", None) is not None:
             apply_threads(args.threads)
-        return int(args.func(args) or 0)
+        with own_warnings_as_lines(args.command):
+            return int(args.func(args) or 0)
     except HltpError as exc:
         print(f"hltp {args.command}: error: {one_line(str(exc))}", file=sys.stderr)
         return 2

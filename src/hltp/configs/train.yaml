@@ -58,5 +58,5 @@ trainer:
   log_every_n_steps: 50
   checkpoint_every_n_steps: 1000   # also refresh checkpoints/last.ckpt this often (0: epoch ends)
   progress_bar: true
-  patience: 3          # early stopping: validations without improvement of val/rmse_horizons (0: off)
+  patience: 4          # early stopping: validations without improvement of val/rmse_horizons (0: off); >= restart_epochs
   max_time_min: null   # wall-clock budget in minutes (null: none)

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any, Literal, TypeVar
 import yaml
 
 from hltp.config_files import read_yaml_mapping
-from hltp.errors import ConfigError
+from hltp.errors import ConfigError, HltpWarning
 from hltp.gaussian import RHO_MAX, SIGMA_MIN_M
 from hltp.io import write_text
 from hltp.typed_values import convert_value
@@ -195,7 +195,7 @@ class TrainerSection:
     log_every_n_steps: int = 50
     checkpoint_every_n_steps: int = 1000
     progress_bar: bool = True
-    patience: int = 3
+    patience: int = 4
     max_time_min: float | None = None
 
 
@@ -354,6 +354,35 @@ PRECISIONS = (
     "64",
 )
 """The Lightning precisions ``trainer.precision`` accepts."""
+
+
+class ScheduleWarning(HltpWarning):
+    """A valid training schedule that is likely to end a run too early (see
+    :func:`schedule_warnings`)."""
+
+
+def schedule_warnings(config: TrainConfig) -> list[str]:
+    """Settings that are valid but work against each other, one sentence each (empty: none).
+
+    Today one rule: early stopping with a patience shorter than the first cosine cycle
+    (``0 < trainer.patience < optim.restart_epochs``) in a run long enough to restart. A warm
+    restart sends the learning rate back to ``optim.lr``, validation usually gets worse for an
+    epoch or two, and a short patience then ends the run on that rise, before the new cycle has
+    improved on the old one (measured: the SUMO distillation runs with patience 2 and 3-epoch
+    cycles, docs/results).
+    """
+    t, o = config.trainer, config.optim
+    early_stopping = t.patience > 0 and t.limit_val_batches != 0
+    restarts_within_run = t.epochs > config.loss.pretrain_epochs and t.epochs > o.restart_epochs
+    if early_stopping and restarts_within_run and t.patience < o.restart_epochs:
+        return [
+            f"trainer.patience={t.patience} is shorter than optim.restart_epochs="
+            f"{o.restart_epochs}, the cosine cycle: validation usually gets worse for an epoch "
+            "or two after each warm restart, so early stopping may end the run there, before "
+            "the new cycle has improved on the old; set trainer.patience to at least "
+            f"{o.restart_epochs} (docs/training.md, section 4)"
+        ]
+    return []
 
 
 def validate(config: TrainConfig) -> None:

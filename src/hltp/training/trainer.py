@@ -36,7 +36,14 @@ from hltp.training.callbacks import (
     plain_metric,
 )
 from hltp.training.checkpoint import BEST_NAME, LAST_NAME
-from hltp.training.config import TrainConfig, load_config, save_config, validate
+from hltp.training.config import (
+    ScheduleWarning,
+    TrainConfig,
+    load_config,
+    save_config,
+    schedule_warnings,
+    validate,
+)
 from hltp.training.curves import plot_loss_curves
 from hltp.training.datamodule import SceneDataModule
 from hltp.training.lightning_trainer import build_trainer
@@ -214,6 +221,9 @@ def _fit(
 
     if not config.data.cache:
         raise ConfigError("data.cache: no sample cache given (--data DIR)")
+    if not _is_launched_child():
+        for message in schedule_warnings(config):
+            warnings.warn(message, ScheduleWarning, stacklevel=3)
     pl.seed_everything(config.seed, workers=True, verbose=False)
     data = _data_module(config, config.data.cache)
     summary = _data_summary(data.summary)
