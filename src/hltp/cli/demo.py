@@ -214,6 +214,8 @@ def _budget(preset: DemoPreset) -> str:
         f"{preset.minutes:g} min of simulated traffic; the teacher trains "
         f"{epochs(preset.teacher_epochs, preset.train_batches, preset.teacher_minutes)}, the "
         f"student {epochs(preset.student_epochs, student_batches, preset.student_minutes)}"
+        " (its budget starts after one pass of the frozen teacher over the training split, "
+        "whose outputs the distillation reads)"
     )
 
 
