@@ -12,6 +12,7 @@ import torch
 from _scenes import make_scenes, with_extra_padding, with_garbage
 from hltp.errors import ConfigError
 from hltp.models import HLTPStudent, HLTPTeacher, build_model
+from hltp.models.decoders import GRUMultimodalDecoder, TransformerMultimodalDecoder
 from hltp.models.output import Prediction
 from hltp.models.swa import MultiHeadAttention, ShiftWindowAttention
 
@@ -169,6 +170,8 @@ ABLATIONS = [
     ("teacher", {"multimodal": False}),
     ("teacher", {"gat_variant": "gat"}),
     ("teacher", {"swa_traversal": "diagonal"}),
+    ("teacher", {"decoder": "gru", "decoder_chunk": 5}),
+    ("teacher", {"decoder": "gru", "multimodal": False}),
     ("student", {}),
     ("student", {"use_vision_pooling": False}),
     ("student", {"attention": "mha"}),
@@ -215,6 +218,9 @@ def test_each_ablation_builds_runs_and_removes_its_module(case):
         assert ("surround" in names) == overrides.get("use_surround", True)
         has_fusion = overrides.get("use_transformer", True) or overrides.get("use_surround", True)
         assert ("fusion" in names) == has_fusion
+        decoder = GRUMultimodalDecoder if overrides.get("decoder") == "gru" else None
+        decoder = decoder or TransformerMultimodalDecoder
+        assert type(model.decoder) is decoder
     if modes == 1:
         assert p.lat_logits is None and p.lon_logits is None
         assert torch.equal(p.mode_log_probs, torch.zeros(3, 1))
@@ -224,6 +230,41 @@ def test_each_ablation_builds_runs_and_removes_its_module(case):
 def test_the_student_has_no_teacher_only_modules(switch):
     with pytest.raises(ConfigError, match="student has no"):
         build_model("student", **{switch: True})
+
+
+def test_the_teacher_with_the_students_decoder_has_its_shape_and_no_transformer_decoder():
+    model = build_model("teacher", decoder="gru", decoder_chunk=5)
+    assert model.config.decoder_kind == "gru"
+    assert build_model("teacher").config.decoder_kind == "transformer"
+    assert build_model("student").config.decoder_kind == "gru"
+    assert build_model("student", decoder="gru").config.decoder_kind == "gru"
+    student_decoder = build_model("student").decoder
+    # the same GRU decoder as the student's, reading the teacher's 16 steps
+    assert model.decoder.gru.hidden_size == student_decoder.gru.hidden_size == 64
+    assert model.decoder.mixing.shape == (6, 5, 16)
+    assert student_decoder.mixing.shape == (6, 5, 8)
+    decoder_parts = {
+        n.split(".")[1] for n, _ in model.named_parameters() if n.startswith("decoder.")
+    }
+    assert decoder_parts == {"mixing", "context", "maneuver", "gru", "output"}
+
+
+def test_the_student_refuses_the_transformer_decoder_and_unknown_decoders_are_refused():
+    with pytest.raises(ConfigError, match="only its GRU decoder"):
+        build_model("student", decoder="transformer")
+    with pytest.raises(ConfigError, match="decoder must be one of"):
+        build_model("teacher", decoder="lstm")
+
+
+def test_a_config_saved_before_the_decoder_option_reads_as_the_models_own():
+    from hltp.models.config import ModelConfig
+    from hltp.models.registry import TEACHER_CONFIG
+
+    data = TEACHER_CONFIG.to_dict()
+    del data["decoder"]
+    assert ModelConfig.from_dict(data).decoder_kind == "transformer"
+    gru = TEACHER_CONFIG.replace(decoder="gru")
+    assert ModelConfig.from_dict(gru.to_dict()) == gru
 
 
 def test_wrong_kind_of_config_is_refused():

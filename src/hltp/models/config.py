@@ -32,6 +32,8 @@ ModelKind = Literal["teacher", "student"]
 AttentionKind = Literal["swa", "mha"]
 WindowTraversal = Literal["grid", "diagonal"]
 GatVariant = Literal["gat", "gatv2"]
+DecoderKind = Literal["transformer", "gru"]
+DECODER_KINDS: tuple[str, ...] = ("transformer", "gru")
 
 SPEED_THRESHOLDS_KMH: tuple[float, ...] = (0.0, 30.0, 60.0, 90.0)
 """The paper's speed thresholds (km/h): band k is ``[threshold_k, threshold_{k+1})``."""
@@ -87,6 +89,11 @@ class ModelConfig:
         transformer_layers: (encoder, decoder) layers of the teacher's transformer.
         transformer_heads: heads of every transformer attention.
         transformer_ff: feed-forward width of the transformer layers.
+        decoder: which decoder the model has: ``None`` (default) its own, the teacher's
+            transformer decoder or the student's GRU decoder; ``"gru"`` gives the teacher the
+            student's GRU decoder (:class:`~hltp.models.decoders.GRUMultimodalDecoder`, sized
+            by ``decoder_input``, ``rnn_hidden`` and ``decoder_chunk``) on its own encoder, an
+            architectural control that is not in the paper; the student has only its GRU.
         decoder_layers: layers of the teacher's transformer decoder.
         step_embedding_init: how the teacher decoder's learned step embedding P starts:
             ``"sinusoidal"`` (default) the sine-cosine position code of Vaswani et al. at unit
@@ -140,6 +147,7 @@ class ModelConfig:
     transformer_layers: tuple[int, int] = (2, 2)
     transformer_heads: int = 4
     transformer_ff: int = 256
+    decoder: DecoderKind | None = None
     decoder_layers: int = 2
     step_embedding_init: StepEmbeddingInit = "sinusoidal"
     decoder_input: int = 32
@@ -167,6 +175,14 @@ class ModelConfig:
         """(z_x, z_y) = ((L - l)/stride_x + 1, (D - d)/stride_y + 1)."""
         (rows, cols), (l, d), (sx, sy) = self.swa_map_shape, self.swa_window, self.swa_stride
         return (rows - l) // sx + 1, (cols - d) // sy + 1
+
+    @property
+    def decoder_kind(self) -> DecoderKind:
+        """The decoder this config builds: ``decoder``, or the kind's own where it is None
+        (teacher ``"transformer"``, student ``"gru"``)."""
+        if self.decoder is not None:
+            return self.decoder
+        return "transformer" if self.kind == "teacher" else "gru"
 
     @property
     def num_modes(self) -> int:
@@ -232,6 +248,10 @@ def _validate(c: ModelConfig) -> None:
         need(int(getattr(c, name)) >= 1, f"{name} must be >= 1, got {getattr(c, name)}")
     need(c.decoder_layers >= 1, "decoder_layers must be >= 1")
     need(
+        c.decoder is None or c.decoder in DECODER_KINDS,
+        f"decoder must be one of {DECODER_KINDS} or None (the model's own), got {c.decoder!r}",
+    )
+    need(
         all(n >= 0 for n in c.transformer_layers) and len(c.transformer_layers) == 2,
         f"transformer_layers must be two counts >= 0, got {c.transformer_layers}",
     )
@@ -284,6 +304,10 @@ def _validate(c: ModelConfig) -> None:
     if c.kind == "student":
         need(not c.use_surround, "the student has no surround-aware encoder (use_surround=False)")
         need(not c.use_transformer, "the student has no transformer (use_transformer=False)")
+        need(
+            c.decoder_kind == "gru",
+            f"the student has only its GRU decoder (decoder='gru' or None), got {c.decoder!r}",
+        )
 
     if c.attention == "swa":
         rows, cols = c.swa_map_shape

@@ -6,6 +6,9 @@
     transformer(O_vis, O_sur)                                       -> I     (B, T, E)
     maneuver heads(I_last); transformer decoder(I, maneuver)        -> 9 modes x F x 5
 
+``decoder="gru"`` (a control, not in the paper) swaps the transformer decoder for the
+student's GRU decoder on the same encoder.
+
 Each ablation switch of :class:`~hltp.models.config.ModelConfig` removes its module, so
 no parameter of an ablated component exists.
 """
@@ -18,7 +21,11 @@ from hltp.errors import ConfigError
 from hltp.models.base import HLTPModel, single_mode_log_probs
 from hltp.models.common import clean_inputs, mode_log_probs
 from hltp.models.config import ModelConfig
-from hltp.models.decoders import ManeuverHead, TransformerMultimodalDecoder
+from hltp.models.decoders import (
+    GRUMultimodalDecoder,
+    ManeuverHead,
+    TransformerMultimodalDecoder,
+)
 from hltp.models.fusion import AdditiveFusion, SceneTransformer
 from hltp.models.surround import SurroundAwareEncoder
 from hltp.samples.batch import SceneBatch
@@ -66,19 +73,34 @@ class HLTPTeacher(HLTPModel):
         else:
             self.fusion = None
         self.maneuver_head = ManeuverHead(width, width) if c.multimodal else None
-        self.decoder = TransformerMultimodalDecoder(
-            width,
-            c.future_steps,
-            c.multimodal,
-            c.decoder_layers,
-            c.transformer_heads,
-            c.transformer_ff,
-            c.dropout,
-            c.output_scale,
-            c.sigma_floor,
-            c.rho_limit,
-            c.step_embedding_init,
-        )
+        self.decoder: TransformerMultimodalDecoder | GRUMultimodalDecoder
+        if c.decoder_kind == "gru":
+            self.decoder = GRUMultimodalDecoder(
+                width,
+                c.history_steps,
+                c.future_steps,
+                c.multimodal,
+                c.decoder_input,
+                c.rnn_hidden,
+                c.output_scale,
+                c.sigma_floor,
+                c.rho_limit,
+                chunk=c.decoder_chunk,
+            )
+        else:
+            self.decoder = TransformerMultimodalDecoder(
+                width,
+                c.future_steps,
+                c.multimodal,
+                c.decoder_layers,
+                c.transformer_heads,
+                c.transformer_ff,
+                c.dropout,
+                c.output_scale,
+                c.sigma_floor,
+                c.rho_limit,
+                c.step_embedding_init,
+            )
         self._start_at_prior(self.decoder.output)
 
     def forward_tensors(

@@ -31,7 +31,7 @@ def model_config_fields(kind: str) -> set[str]:
         return {f.name for f in dataclasses.fields(_baseline_config_class(kind))}
     names = {f.name for f in dataclasses.fields(ModelConfig)} - {"kind"}
     if kind != "teacher":
-        names -= {"use_surround", "use_transformer"}
+        names -= {"use_surround", "use_transformer", "decoder"}
     return names
 
 
