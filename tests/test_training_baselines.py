@@ -83,6 +83,15 @@ def test_baseline_overrides_are_checked_against_its_own_config(
         model_kwargs(config)
 
 
+def test_the_decoder_override_is_the_teachers_only(cache: Path) -> None:
+    flags = {"data.cache": str(cache)}
+    teacher = resolve_config(kind="teacher", overrides=["model.overrides.decoder=gru"], flags=flags)
+    assert model_kwargs(teacher) == {"decoder": "gru"}
+    student = resolve_config(kind="student", overrides=["model.overrides.decoder=gru"], flags=flags)
+    with pytest.raises(ConfigError, match="student has no setting"):
+        model_kwargs(student)
+
+
 def test_baseline_refuses_ablations(cache: Path) -> None:
     with pytest.raises(ConfigError, match="ablation"):
         resolve_config(kind="cs-lstm", flags={"data.cache": str(cache), "ablation": "A"})
