@@ -302,6 +302,8 @@ def test_sigint_during_training_exits_130_and_says_how_to_resume(runs, tmp_path:
     command = [sys.executable, "-m", "hltp.cli.main", "train", "teacher"]
     command += ["--data", str(runs["cache"]), "--out", str(run), *QUICK, *TINY_TEACHER]
     command += ["--epochs", "10000", "--set", "trainer.checkpoint_every_n_steps=1"]
+    # early stopping off: a tiny run can otherwise stop on its own before the signal arrives
+    command += ["--set", "trainer.patience=0"]
     proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     last = run / "checkpoints" / "last.ckpt"
     deadline = time.monotonic() + 120
