@@ -310,8 +310,21 @@ def test_sigint_during_training_exits_130_and_says_how_to_resume(runs, tmp_path:
     while not last.is_file() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.2)
     assert last.is_file(), proc.communicate(timeout=60)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    # A Ctrl-C that lands while Python runs a finaliser is reported and dropped there (seen
+    # once in CI: the run went on); as a user would, press it again if nothing happens.
+    err = b""
+    try:
+        for _ in range(4):
+            proc.send_signal(signal.SIGINT)
+            try:
+                _, err = proc.communicate(timeout=30)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
     text = err.decode()
     assert proc.returncode == 130, text
     assert "Traceback" not in text
