@@ -304,25 +304,25 @@ def test_sigint_during_training_exits_130_and_says_how_to_resume(runs, tmp_path:
     command += ["--epochs", "10000", "--set", "trainer.checkpoint_every_n_steps=1"]
     # early stopping off: a tiny run can otherwise stop on its own before the signal arrives
     command += ["--set", "trainer.patience=0"]
-    proc = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # a shell starts background jobs with SIGINT ignored, and the child would inherit that;
+    # give it the default disposition, as a terminal's foreground job has
+    proc = subprocess.Popen(
+        command,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     last = run / "checkpoints" / "last.ckpt"
     deadline = time.monotonic() + 120
     while not last.is_file() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.2)
     assert last.is_file(), proc.communicate(timeout=60)
-    # A Ctrl-C that lands while Python runs a finaliser is reported and dropped there (seen
-    # once in CI: the run went on); as a user would, press it again if nothing happens.
-    err = b""
     try:
-        for _ in range(4):
-            proc.send_signal(signal.SIGINT)
-            try:
-                _, err = proc.communicate(timeout=30)
-                break
-            except subprocess.TimeoutExpired:
-                continue
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
     finally:
-        if proc.poll() is None:
+        if proc.poll() is None:  # never leave the run behind
             proc.kill()
             proc.communicate()
     text = err.decode()
