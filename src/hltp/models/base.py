@@ -10,6 +10,7 @@ from torch import nn
 
 from hltp.models.common import SceneTensors
 from hltp.models.config import ModelConfig
+from hltp.models.decoders import GRUMultimodalDecoder
 from hltp.models.encoders import FeatureScale, RecurrentEmbedding
 from hltp.models.output import Prediction
 from hltp.models.prior import add_prior, constant_velocity_prior
@@ -82,6 +83,24 @@ class HLTPModel(ConfiguredModel):
             stride=c.swa_stride,
             traversal=c.swa_traversal,
             dropout=c.dropout,
+        )
+
+    def _gru_decoder(self) -> GRUMultimodalDecoder:
+        """The student's GRU decoder sized by ``self.config`` (``decoder_input``, ``rnn_hidden``,
+        ``decoder_chunk``), reading its ``history_steps`` encoder steps; the student's own
+        and the teacher's with ``decoder="gru"``."""
+        c = self.config
+        return GRUMultimodalDecoder(
+            c.embed_size,
+            c.history_steps,
+            c.future_steps,
+            c.multimodal,
+            c.decoder_input,
+            c.rnn_hidden,
+            c.output_scale,
+            c.sigma_floor,
+            c.rho_limit,
+            chunk=c.decoder_chunk,
         )
 
     def _start_at_prior(self, output: nn.Linear) -> None:

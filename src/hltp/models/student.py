@@ -17,7 +17,7 @@ from hltp.errors import ConfigError
 from hltp.models.base import HLTPModel, single_mode_log_probs
 from hltp.models.common import clean_inputs, mode_log_probs
 from hltp.models.config import ModelConfig
-from hltp.models.decoders import GRUMultimodalDecoder, ManeuverHead
+from hltp.models.decoders import ManeuverHead
 from hltp.samples.batch import SceneBatch
 
 
@@ -36,18 +36,7 @@ class HLTPStudent(HLTPModel):
         width = c.embed_size
         self._build_front("gru", value_dim=width, value_hidden=None)
         self.maneuver_head = ManeuverHead(width, width) if c.multimodal else None
-        self.decoder = GRUMultimodalDecoder(
-            width,
-            c.history_steps,
-            c.future_steps,
-            c.multimodal,
-            c.decoder_input,
-            c.rnn_hidden,
-            c.output_scale,
-            c.sigma_floor,
-            c.rho_limit,
-            chunk=c.decoder_chunk,
-        )
+        self.decoder = self._gru_decoder()
         self._start_at_prior(self.decoder.output)
 
     def forward_tensors(

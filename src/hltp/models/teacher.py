@@ -75,18 +75,7 @@ class HLTPTeacher(HLTPModel):
         self.maneuver_head = ManeuverHead(width, width) if c.multimodal else None
         self.decoder: TransformerMultimodalDecoder | GRUMultimodalDecoder
         if c.decoder_kind == "gru":
-            self.decoder = GRUMultimodalDecoder(
-                width,
-                c.history_steps,
-                c.future_steps,
-                c.multimodal,
-                c.decoder_input,
-                c.rnn_hidden,
-                c.output_scale,
-                c.sigma_floor,
-                c.rho_limit,
-                chunk=c.decoder_chunk,
-            )
+            self.decoder = self._gru_decoder()
         else:
             self.decoder = TransformerMultimodalDecoder(
                 width,
