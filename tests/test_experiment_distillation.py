@@ -214,3 +214,161 @@ def test_distillation_quick_end_to_end(cache: Path, tmp_path: Path) -> None:
         next((tmp_path / "runs" / "student-F").glob("*/config.yaml")).read_text()
     )
     assert fixed["distill"]["modulation"] == "fixed" and fixed["distill"]["teacher"]
+
+
+# ------------------------------------------------------------------ a teacher trained elsewhere
+
+QUICK_RUN = [
+    "--batch-size",
+    "16",
+    "--epochs",
+    "1",
+    "--no-progress",
+    "--accelerator",
+    "cpu",
+    "--set",
+    "trainer.limit_train_batches=2",
+    "--set",
+    "trainer.limit_val_batches=1",
+    "--set",
+    "loss.pretrain_epochs=0",
+]
+TINY_TEACHER = [
+    "--set",
+    "model.overrides.embed_size=32",
+    "--set",
+    "model.overrides.transformer_ff=64",
+    "--set",
+    "model.overrides.surround_channels=[8, 16]",
+    "--set",
+    "model.overrides.transformer_heads=2",
+]
+
+
+@pytest.fixture(scope="module")
+def teacher_run(cache: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    run = tmp_path_factory.mktemp("given") / "teacher"
+    assert (
+        main(
+            ["train", "teacher", "--data", str(cache), "--out", str(run), *QUICK_RUN, *TINY_TEACHER]
+        )
+        == 0
+    )
+    return run
+
+
+def distillation_args(cache: Path, out: Path, *extra: str) -> list[str]:
+    return [
+        "experiment",
+        "distillation",
+        "--data",
+        str(cache),
+        "--out",
+        str(out),
+        "--quick",
+        "--seeds",
+        "0,1",
+        "--accelerator",
+        "cpu",
+        *extra,
+    ]
+
+
+@pytest.mark.slow
+def test_given_teacher_is_not_trained_and_every_seed_distils_from_it(
+    cache: Path, teacher_run: Path, tmp_path: Path
+) -> None:
+    from hltp.experiments.runs import given_teacher
+
+    assert main(distillation_args(cache, tmp_path, "--teacher", str(teacher_run))) == 0
+    assert not (tmp_path / "runs" / "teacher").exists()  # nothing trained for the teacher
+    checkpoint = (teacher_run / "best.safetensors").resolve()
+    for variant in ("student-F", "student"):
+        configs = sorted((tmp_path / "runs" / variant).glob("*/config.yaml"))
+        assert len(configs) == 2  # seeds 0 and 1
+        for path in configs:
+            assert (
+                Path(yaml.safe_load(path.read_text())["distill"]["teacher"]).resolve() == checkpoint
+            )
+    rmse = read_table(tmp_path / "distillation.csv")
+    by_model = rmse.set_index("model")
+    assert by_model.loc[VARIANTS["teacher"].label, "seeds"] == 1  # one model, evaluated once
+    assert by_model.loc[VARIANTS["student"].label, "seeds"] == 2
+    md = (tmp_path / "distillation.md").read_text()
+    digest = given_teacher(teacher_run).fingerprint
+    assert f"--teacher {teacher_run}" in md and digest in md
+    assert "the one given teacher" in md
+    # the same command reuses every run; the students of another teacher file are other runs
+    before = sorted(p.name for p in (tmp_path / "runs" / "student").iterdir())
+    assert main(distillation_args(cache, tmp_path, "--teacher", str(teacher_run))) == 0
+    assert sorted(p.name for p in (tmp_path / "runs" / "student").iterdir()) == before
+
+
+def test_given_teacher_fingerprint_is_the_file_hash(teacher_run: Path, tmp_path: Path) -> None:
+    import hashlib
+    import shutil
+
+    from hltp.experiments.runs import given_teacher
+
+    run = given_teacher(teacher_run)  # a run directory: its best.safetensors
+    assert run.checkpoint == teacher_run / "best.safetensors" and run.reused
+    expected = hashlib.sha256(run.checkpoint.read_bytes()).hexdigest()[:16]
+    assert run.fingerprint == expected
+    copy = tmp_path / "copy.safetensors"
+    shutil.copyfile(run.checkpoint, copy)
+    assert given_teacher(copy).fingerprint == expected  # where it lies does not matter
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--teacher-set", "model.overrides.embed_size=8"], "--teacher-set: the teacher is given"),
+        (["--teacher-epochs", "2"], "--teacher-epochs: the teacher is given"),
+        (["--teacher-fraction", "0.5"], "--teacher-fraction: the teacher is given"),
+    ],
+)
+def test_given_teacher_refuses_teacher_training_flags(
+    cache: Path, teacher_run: Path, tmp_path: Path, extra: list[str], message: str, capsys
+) -> None:
+    args = distillation_args(cache, tmp_path / "out", "--teacher", str(teacher_run), *extra)
+    assert main(args) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_given_teacher_must_be_a_teacher_checkpoint(cache: Path, tmp_path: Path, capsys) -> None:
+    student = tmp_path / "student"
+    assert (
+        main(
+            [
+                "train",
+                "student",
+                "--data",
+                str(cache),
+                "--out",
+                str(student),
+                *QUICK_RUN,
+                "--set",
+                "distill.modulation=none",
+            ]
+        )
+        == 0
+    )
+    out = tmp_path / "out"
+    assert main(distillation_args(cache, out, "--teacher", str(student))) == 2
+    err = capsys.readouterr().err
+    assert f"--teacher {student}: a student checkpoint" in err
+    assert (
+        main(distillation_args(cache, out, "--teacher", str(tmp_path / "missing.safetensors"))) == 2
+    )
+    assert "missing.safetensors: checkpoint not found" in capsys.readouterr().err
+    assert not (out / "runs").exists()
+
+
+def test_given_teacher_is_refused_where_teacher_ablations_are_trained(
+    cache: Path, teacher_run: Path, tmp_path: Path, capsys
+) -> None:
+    args = distillation_args(cache, tmp_path / "out", "--teacher", str(teacher_run))
+    args[1] = "components"
+    assert main(args) == 2
+    assert "--teacher: only overall, protocols" in capsys.readouterr().err

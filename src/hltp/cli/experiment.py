@@ -76,6 +76,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "(e.g. US-101 prepared with --split 0,0,1); writes OUT/transfer.md and .csv",
     )
     parser.add_argument(
+        "--teacher",
+        metavar="CKPT",
+        help="a trained teacher (best.safetensors or its run directory) to distil every "
+        "seed's students from, instead of training one teacher per seed; not with "
+        "--teacher-epochs, --teacher-fraction or --teacher-set",
+    )
+    parser.add_argument(
         "--set",
         action="append",
         default=[],
@@ -122,6 +129,14 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--{flag.replace('_', '-')}: must be >= 1, got {value}")
     if args.teacher_fraction is not None and not 0.0 < args.teacher_fraction <= 1.0:
         raise ConfigError(f"--teacher-fraction: must be in (0, 1], got {args.teacher_fraction}")
+    if args.teacher is not None:
+        for flag in ("teacher_epochs", "teacher_fraction"):
+            if getattr(args, flag) is not None:
+                raise ConfigError(
+                    f"--{flag.replace('_', '-')}: the teacher is given (--teacher), not trained"
+                )
+        if args.teacher_settings:
+            raise ConfigError("--teacher-set: the teacher is given (--teacher), not trained")
     inputs = [args.data] + ([args.transfer_data] if args.transfer_data else [])
     check_output_dir(args.out, inputs=inputs)
     schedule = Schedule(
@@ -150,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
         + (["--teacher-epochs", str(args.teacher_epochs)] if args.teacher_epochs else [])
         + (["--teacher-fraction", f"{args.teacher_fraction:g}"] if args.teacher_fraction else [])
         + (["--transfer-data", str(args.transfer_data)] if args.transfer_data else [])
+        + (["--teacher", str(args.teacher)] if args.teacher else [])
         + [part for value in args.settings for part in ("--set", value)]
         + [part for value in args.teacher_settings for part in ("--teacher-set", value)]
     )
@@ -162,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
         command=command,
         split=args.split,
         transfer_data=args.transfer_data,
+        teacher=args.teacher,
     )
     print(f"hltp experiment {args.name}: done")
     for path in written:

@@ -134,8 +134,13 @@ def _verdict(exceeds: np.ndarray, columns: Sequence[str], defined: bool) -> str:
     return ", ".join(hits) if hits else "none"
 
 
-def _notes(seeds: int) -> str:
+def _notes(seeds: int, given_teacher: bool) -> str:
     """What the tables mean and how far they can be trusted."""
+    teacher = (
+        "the one given teacher (`--teacher`; its row is that model, evaluated once)"
+        if given_teacher
+        else "the same teacher run of their seed"
+    )
     t_note = (
         f" With n = {seeds} seeds, |t| > 2 corresponds to a two-sided paired-t p of "
         f"{paired_t_p_value(2.0, seeds):.2f} (the 95 % t quantile with {seeds - 1} degrees "
@@ -148,7 +153,7 @@ def _notes(seeds: int) -> str:
         "trajectory losses alone, no distillation terms, no teacher); *fixed* is ablation F "
         "(distillation terms with fixed unit weights); *KDM* is the default student. All "
         "three have the same architecture and history (8 steps), the distilled ones learn "
-        "from the same teacher run of their seed.\n\n"
+        f"from {teacher}.\n\n"
         "Paired differences: seed k of one student against seed k of the other, A - B "
         "(negative: A has the lower RMSE); mean ± sd over the seeds. *Exceeds the seed "
         "spread at* lists the columns where |mean| > 2 sd / sqrt(n)." + t_note + "\n\n"
@@ -222,6 +227,6 @@ def distillation(ctx: Context) -> list[Path]:
         ctx.out / "distillation",
         head(ctx, MODE_LABELS[MOST_LIKELY] + "; best of 9 in the last table"),
         [rmse, paired, boot, best],
-        _notes(n),
+        _notes(n, ctx.teacher is not None),
     )
     return [*written, figures.horizon_bars([rmse], ctx.out / "distillation.png")]

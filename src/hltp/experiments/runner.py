@@ -26,7 +26,7 @@ from hltp.evaluation.evaluate import (
 )
 from hltp.evaluation.modes import BEST_OF_9, EVALUATION_MODES, MODE_LABELS, MOST_LIKELY, ORACLE
 from hltp.experiments import figures
-from hltp.experiments.runs import Schedule, TrainedRun, train_or_reuse
+from hltp.experiments.runs import Schedule, TrainedRun, given_teacher, train_or_reuse
 from hltp.experiments.specs import (
     COMPONENTS,
     MISSING_MODELS,
@@ -37,6 +37,7 @@ from hltp.experiments.specs import (
     OVERALL,
     SWA_SIZE_NAMES,
     SWA_STRIDE_NAMES,
+    TEACHER,
     VARIANTS,
     Variant,
     with_teachers,
@@ -61,6 +62,9 @@ class Context:
         batch_size: evaluation batch size (scenes).
         transfer: another opened cache the trained models are also evaluated on (its split
             ``split``), by the experiments that report transfer; transfer_dir: its folder.
+        teacher: a teacher trained elsewhere (:func:`~hltp.experiments.runs.given_teacher`)
+            that stands in for the ``teacher`` variant: not trained, evaluated once, every
+            seed's students distil from it. None: the experiment trains one per seed.
     """
 
     cache: SampleCache
@@ -73,6 +77,7 @@ class Context:
     batch_size: int = 256
     transfer: SampleCache | None = None
     transfer_dir: Path | None = None
+    teacher: TrainedRun | None = None
 
     @property
     def full_history_steps(self) -> int:
@@ -105,6 +110,9 @@ def train_variants(ctx: Context, names: Sequence[str]) -> Runs:
         for variant in variants:
             if not variant.trainable:
                 continue
+            if variant.name == TEACHER.name and ctx.teacher is not None:
+                runs[(variant.name, seed)] = ctx.teacher
+                continue
             teacher = runs[(variant.teacher, seed)] if variant.teacher else None
             runs[(variant.name, seed)] = train_or_reuse(
                 variant,
@@ -119,8 +127,13 @@ def train_variants(ctx: Context, names: Sequence[str]) -> Runs:
 
 
 def seeds_of(ctx: Context, variant: Variant) -> tuple[int, ...]:
-    """The seeds a variant has runs for (one for the models with nothing to train)."""
-    return ctx.seeds if variant.trainable else (0,)
+    """The seeds a variant has runs for: one for the models with nothing to train (seed 0)
+    and for a given teacher (the first seed; every seed has the same run)."""
+    if not variant.trainable:
+        return (0,)
+    if variant.name == TEACHER.name and ctx.teacher is not None:
+        return ctx.seeds[:1]
+    return ctx.seeds
 
 
 def evaluate_variant(
@@ -205,15 +218,23 @@ def head(ctx: Context, mode_text: str) -> dict[str, str]:
         schedule += "; every model: " + ", ".join(s.settings)
     if s.teacher_settings:
         schedule += "; teachers: " + ", ".join(s.teacher_settings)
-    return {
+    seeds = ", ".join(map(str, ctx.seeds)) + " (models without parameters: evaluated once"
+    seeds += ", the given teacher too)" if ctx.teacher is not None else ")"
+    facts = {
         "command": ctx.command,
-        "seeds": ", ".join(map(str, ctx.seeds)) + " (models without parameters: evaluated once)",
+        "seeds": seeds,
         "dataset": dataset_text(ctx),
         "split evaluated": ctx.split,
         "evaluation mode": mode_text,
         "schedule": schedule,
         "hltp version": __version__,
     }
+    if ctx.teacher is not None:
+        facts["teacher"] = (
+            f"{ctx.teacher.checkpoint.name} of {ctx.teacher.run_dir.name} (sha256 "
+            f"{ctx.teacher.fingerprint}), trained elsewhere; every seed's students distil from it"
+        )
+    return facts
 
 
 def variant_results(
@@ -433,6 +454,18 @@ EXPERIMENTS: dict[str, Callable[[Context], list[Path]]] = {
 TRANSFER_EXPERIMENTS: tuple[str, ...] = ("parametrisation",)
 """The experiments that evaluate their models on a second cache (``--transfer-data``)."""
 
+TEACHER_EXPERIMENTS: tuple[str, ...] = (
+    "overall",
+    "protocols",
+    "missing",
+    "observation",
+    "swa",
+    "distillation",
+)
+"""The experiments that can take a teacher trained elsewhere (``--teacher``): those whose
+students all distil from the ``teacher`` variant (``components`` also trains the teacher
+ablations B and C, ``parametrisation`` has no teacher)."""
+
 
 def run_experiment(
     name: str,
@@ -444,11 +477,15 @@ def run_experiment(
     command: str = "",
     split: str = "test",
     transfer_data: str | Path | None = None,
+    teacher: str | Path | None = None,
 ) -> list[Path]:
     """Run the experiment ``name`` on the sample cache ``data``; returns the files written.
 
     ``transfer_data``: a second cache the trained models are also evaluated on (its split
     ``split``); only the experiments in :data:`TRANSFER_EXPERIMENTS` take one.
+    ``teacher``: a trained teacher checkpoint (or run directory) used instead of training one
+    per seed (:attr:`Context.teacher`); only the experiments in
+    :data:`TEACHER_EXPERIMENTS` take one.
 
     Raises:
         ConfigError: an unknown experiment or no seeds.
@@ -472,6 +509,14 @@ def run_experiment(
         transfer = SampleCache.open(transfer_dir)
         if split not in transfer.summary.get("splits", {split: None}):
             raise ConfigError(f"{transfer_dir}: no split {split!r} in this cache")
+    given = None
+    if teacher is not None:
+        if name not in TEACHER_EXPERIMENTS:
+            raise ConfigError(
+                f"--teacher: only {', '.join(TEACHER_EXPERIMENTS)} distil from the teacher "
+                "variant (the others train teacher ablations or no teacher)"
+            )
+        given = given_teacher(teacher)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ctx = Context(
@@ -484,5 +529,6 @@ def run_experiment(
         split=split,
         transfer=transfer,
         transfer_dir=transfer_dir,
+        teacher=given,
     )
     return EXPERIMENTS[name](ctx)

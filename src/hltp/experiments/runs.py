@@ -9,6 +9,11 @@ teacher's path by the teacher run's fingerprint), so:
 * an interrupted run (no ``experiment-run.json``) continues from ``checkpoints/last.ckpt``,
   or starts again when it had not written one yet;
 * anything else changed -> another folder, trained afresh.
+
+A teacher trained elsewhere can stand in for the experiment's own (``--teacher CKPT``,
+:func:`given_teacher`): it is not trained, every seed's students distil from it, and its
+fingerprint is the hash of the checkpoint file, so the students of another teacher file are
+other runs.
 """
 
 from __future__ import annotations
@@ -20,7 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hltp.experiments.specs import Variant
+from hltp.errors import ConfigError
+from hltp.experiments.specs import TEACHER, Variant
 from hltp.io import write_text
 from hltp.samples.cache import data_identity
 
@@ -173,3 +179,26 @@ def train_or_reuse(
         json.dumps({"variant": variant.name, "seed": seed, "fingerprint": fp}, indent=2) + "\n",
     )
     return TrainedRun(variant, seed, run_dir, best, fp, reused=False)
+
+
+def given_teacher(path: str | Path) -> TrainedRun:
+    """A trained teacher checkpoint (or run directory) as the experiment's teacher run.
+
+    The run's seed is -1 (it stands for every seed) and ``reused`` is True; its fingerprint
+    is the first 16 hex digits of the file's SHA-256.
+
+    Raises:
+        CheckpointError: not found, or not a readable hltp checkpoint.
+        ConfigError: the checkpoint is not a teacher's.
+    """
+    from hltp.training.checkpoint import read_header, resolve_checkpoint_path
+
+    checkpoint = resolve_checkpoint_path(path)
+    kind = read_header(checkpoint).get("kind")
+    if kind != TEACHER.kind:
+        raise ConfigError(
+            f"--teacher {path}: a {kind} checkpoint; the students distil from a teacher's "
+            "(hltp train teacher ... writes one as RUN/best.safetensors)"
+        )
+    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()[:16]
+    return TrainedRun(TEACHER, -1, checkpoint.parent, checkpoint, digest, reused=True)
