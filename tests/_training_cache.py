@@ -20,6 +20,36 @@ from hltp.tracks.store import write_tracks
 LANE_WIDTH = 3.5
 FRAME_RATE = 10.0
 
+QUICK_TRAIN_FLAGS = [
+    "--batch-size",
+    "16",
+    "--epochs",
+    "1",
+    "--no-progress",
+    "--accelerator",
+    "cpu",
+    "--set",
+    "trainer.limit_train_batches=2",
+    "--set",
+    "trainer.limit_val_batches=1",
+    "--set",
+    "data.eval_batch_size=32",
+    "--set",
+    "loss.pretrain_epochs=0",
+]
+"""``hltp train`` flags for a seconds-long run: one epoch of two batches of 16, NLL from the start."""
+TINY_TEACHER_FLAGS = [
+    "--set",
+    "model.overrides.embed_size=32",
+    "--set",
+    "model.overrides.transformer_ff=64",
+    "--set",
+    "model.overrides.surround_channels=[8, 16]",
+    "--set",
+    "model.overrides.transformer_heads=2",
+]
+"""``hltp train teacher`` overrides for a small teacher (a smoke run only)."""
+
 
 def synthetic_tracks(seed: int = 0, vehicles: int = 45, seconds: float = 36.0) -> Tracks:
     """A small 3-lane recording with lane changes, braking and accelerating vehicles."""

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from _training_cache import make_cache
+from _training_cache import QUICK_TRAIN_FLAGS, TINY_TEACHER_FLAGS, make_cache
 from hltp.cli.main import main
 from hltp.experiments.paired import (
     paired_differences,
@@ -218,39 +218,22 @@ def test_distillation_quick_end_to_end(cache: Path, tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------ a teacher trained elsewhere
 
-QUICK_RUN = [
-    "--batch-size",
-    "16",
-    "--epochs",
-    "1",
-    "--no-progress",
-    "--accelerator",
-    "cpu",
-    "--set",
-    "trainer.limit_train_batches=2",
-    "--set",
-    "trainer.limit_val_batches=1",
-    "--set",
-    "loss.pretrain_epochs=0",
-]
-TINY_TEACHER = [
-    "--set",
-    "model.overrides.embed_size=32",
-    "--set",
-    "model.overrides.transformer_ff=64",
-    "--set",
-    "model.overrides.surround_channels=[8, 16]",
-    "--set",
-    "model.overrides.transformer_heads=2",
-]
-
 
 @pytest.fixture(scope="module")
 def teacher_run(cache: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     run = tmp_path_factory.mktemp("given") / "teacher"
     assert (
         main(
-            ["train", "teacher", "--data", str(cache), "--out", str(run), *QUICK_RUN, *TINY_TEACHER]
+            [
+                "train",
+                "teacher",
+                "--data",
+                str(cache),
+                "--out",
+                str(run),
+                *QUICK_TRAIN_FLAGS,
+                *TINY_TEACHER_FLAGS,
+            ]
         )
         == 0
     )
@@ -347,7 +330,7 @@ def test_given_teacher_must_be_a_teacher_checkpoint(cache: Path, tmp_path: Path,
                 str(cache),
                 "--out",
                 str(student),
-                *QUICK_RUN,
+                *QUICK_TRAIN_FLAGS,
                 "--set",
                 "distill.modulation=none",
             ]

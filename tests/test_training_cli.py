@@ -6,36 +6,11 @@ from pathlib import Path
 
 import pytest
 
-from _training_cache import make_cache
+from _training_cache import QUICK_TRAIN_FLAGS, TINY_TEACHER_FLAGS, make_cache
 from hltp.cli.main import main
 
-QUICK = [
-    "--batch-size",
-    "16",
-    "--epochs",
-    "1",
-    "--no-progress",
-    "--accelerator",
-    "cpu",
-    "--set",
-    "trainer.limit_train_batches=2",
-    "--set",
-    "trainer.limit_val_batches=1",
-    "--set",
-    "data.eval_batch_size=32",
-    "--set",
-    "loss.pretrain_epochs=0",
-]
-TINY_TEACHER = [
-    "--set",
-    "model.overrides.embed_size=32",
-    "--set",
-    "model.overrides.transformer_ff=64",
-    "--set",
-    "model.overrides.surround_channels=[8, 16]",
-    "--set",
-    "model.overrides.transformer_heads=2",
-]
+QUICK = QUICK_TRAIN_FLAGS
+TINY_TEACHER = TINY_TEACHER_FLAGS
 
 
 @pytest.fixture(scope="module")
