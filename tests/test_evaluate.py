@@ -177,6 +177,38 @@ def test_three_modes_by_hand() -> None:
     assert result.nll_mixture == pytest.approx(reference[[4, 9, 14, 19, 24]].tolist())
 
 
+def test_lane_change_rmse_and_mode_spread_by_hand() -> None:
+    # OffsetModes: mode k is 0.5 k m beside the truth, the most likely is mode 8 (4 m off).
+    # samples 1 and 2 change lane (left, right); on them the oracle picks modes 3 and 8
+    batch = _scenes([20, 22, 24], [0, 0, 0], lat=[0, 1, 2], lon=[1, 0, 2])
+    result = evaluate(OffsetModes(), Split(batch), modes=("most-likely", "oracle", "best-of-9"))
+    assert result.lane_change_samples == 2
+    figures = result.modes
+    assert figures["most-likely"].rmse_lane_change_m == pytest.approx([4.0] * 5)
+    assert figures["oracle"].rmse_lane_change_m == pytest.approx([math.sqrt((2.25 + 16) / 2)] * 5)
+    assert figures["best-of-9"].rmse_lane_change_m == pytest.approx([0.0] * 5)
+    # the 9 lateral offsets 0, 0.5, ... 4 m: population sd 0.5 * sqrt(60 / 9) m, every sample
+    assert result.mode_spread_lateral_m == pytest.approx([0.5 * math.sqrt(60.0 / 9.0)] * 5)
+    details = format_details(result)
+    assert "RMSE on the 2 lane changes, oracle (m): 3.02 / 3.02" in details
+    assert "lateral spread of the 9 modes" in details
+    document = result.to_dict()
+    assert document["all_modes"]["lane_change_samples"] == 2
+    assert document["results"]["oracle"]["rmse_lane_change_m"] == pytest.approx(
+        [math.sqrt((2.25 + 16) / 2)] * 5
+    )
+
+
+def test_no_lane_changes_give_no_lane_change_rmse_and_no_line() -> None:
+    batch = _scenes([20, 22], [0, 0], lat=[0, 0], lon=[0, 0])
+    result = evaluate(ConstantVelocity(F), Split(batch))
+    assert result.lane_change_samples == 0
+    assert all(math.isnan(v) for v in result.modes["most-likely"].rmse_lane_change_m)
+    assert result.mode_spread_lateral_m == pytest.approx([0.0] * 5)  # one mode
+    details = format_details(result)
+    assert "lane changes" not in details and "lateral spread" not in details
+
+
 def test_masked_future_counts_per_horizon() -> None:
     batch = _scenes([20, 22, 24], [1.0, 1.0, 1.0], lat=[0] * 3, lon=[0] * 3)
     batch.future_mask[2, 12:] = False  # sample 2 known up to 2.4 s

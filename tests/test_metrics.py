@@ -385,3 +385,37 @@ def test_rmse_axes_add_up_in_squares() -> None:
 def test_rmse_axis_must_be_lateral_or_longitudinal() -> None:
     with pytest.raises(ValueError, match="axis"):
         M.HorizonRMSE(num_steps=1, axis=2)
+
+
+@pytest.mark.parametrize(
+    ("lateral", "expected"),
+    [
+        ([0.0, 0.0, 0.0], 0.0),  # modes that agree
+        ([-3.66, 0.0, 3.66], 3.66 * math.sqrt(2.0 / 3.0)),  # left, keep, right one lane apart
+        ([1.0, 3.0], 1.0),  # two modes 2 m apart: sd 1 m (population)
+        ([5.0], 0.0),  # one mode
+    ],
+)
+def test_mode_spread_by_hand(lateral: list[float], expected: float) -> None:
+    means = torch.zeros(1, len(lateral), 1, 2)
+    means[0, :, 0, 0] = torch.tensor(lateral)
+    means[0, :, 0, 1] = torch.arange(len(lateral), dtype=torch.float32) * 10.0  # other axis
+    metric = M.ModeSpread(num_steps=1, axis=0)
+    metric.update(means, torch.ones(1, 1, dtype=torch.bool))
+    assert metric.compute().item() == pytest.approx(expected)
+
+
+def test_mode_spread_averages_known_steps_over_samples() -> None:
+    means = torch.zeros(3, 2, 2, 2)
+    means[0, :, :, 0] = torch.tensor([[0.0, 0.0], [2.0, 4.0]])[:, :]  # spreads 1, 2 m
+    means[1, :, :, 0] = torch.tensor([[0.0, 0.0], [6.0, 8.0]])  # 3, 4 m
+    means[2, :, :, 0] = 1e6 * torch.tensor([[0.0, 0.0], [1.0, 1.0]])  # never known
+    mask = torch.tensor([[True, True], [True, False], [False, False]])
+    metric = M.ModeSpread(num_steps=2, axis=0)
+    metric.update(means, mask)
+    assert metric.compute().tolist() == pytest.approx([(1.0 + 3.0) / 2, 2.0])
+    longitudinal = M.ModeSpread(num_steps=2, axis=1)
+    longitudinal.update(means, mask)
+    assert longitudinal.compute().tolist() == pytest.approx([0.0, 0.0])
+    with pytest.raises(ValueError, match="axis"):
+        M.ModeSpread(num_steps=1, axis=2)

@@ -23,11 +23,13 @@ from hltp.evaluation.metrics import (
     MinFDE,
     MissRate,
     MixtureNLL,
+    ModeSpread,
 )
 from hltp.evaluation.modes import MODE_LABELS, MOST_LIKELY, select_modes
 from hltp.evaluation.result import COVERAGE_OF, CalibrationFigures, ModeFigures
 from hltp.models.output import Prediction
 from hltp.samples.batch import SceneBatch
+from hltp.samples.labels import LAT_KEEP
 
 
 class Accumulators:
@@ -54,6 +56,10 @@ class Accumulators:
             m: (HorizonRMSE(future_steps, axis=0), HorizonRMSE(future_steps, axis=1)) for m in modes
         }
         self.nll = {m: GaussianNLL(future_steps) for m in modes}
+        # the samples whose ground-truth lateral maneuver is a lane change (left or right)
+        self.rmse_lane_change = {m: HorizonRMSE(future_steps) for m in modes}
+        self.lane_change_samples = 0
+        self.spread_lateral = ModeSpread(future_steps, axis=0)
         self.mixture = MixtureNLL(future_steps)
         self.min_ade, self.min_fde = MinADE(), MinFDE()
         self.miss = MissRate(miss_threshold_m)
@@ -72,6 +78,8 @@ class Accumulators:
             *self.rmse.values(),
             *self.nll.values(),
             *(axis for pair in self.rmse_axes.values() for axis in pair),
+            *self.rmse_lane_change.values(),
+            self.spread_lateral,
             *self.coverage.values(),
             self.mixture,
             self.min_ade,
@@ -88,13 +96,17 @@ class Accumulators:
 
     def update(self, pred: Prediction, batch: SceneBatch) -> None:
         future, mask = batch.future, batch.future_mask
+        changing = batch.lat_onehot.argmax(dim=1) != LAT_KEEP  # (B,)
+        self.lane_change_samples += int(changing.sum())
         for mode in self.rmse:
             track = pred.select(select_modes(pred, batch, mode))  # (B, F, 5)
             self.rmse[mode].update(track[..., :2], future, mask)
+            self.rmse_lane_change[mode].update(track[..., :2], future, mask & changing[:, None])
             for axis in self.rmse_axes[mode]:
                 axis.update(track[..., :2], future, mask)
             self.nll[mode].update(track, future, mask)
         self.mixture.update(pred.trajectories, pred.mode_log_probs, future, mask)
+        self.spread_lateral.update(pred.means, mask)
         for metric in (self.min_ade, self.min_fde, self.miss):
             metric.update(pred.means, future, mask)
         at = self.scored
@@ -125,6 +137,7 @@ def mode_figures(acc: Accumulators, mode: str, at: list[int]) -> ModeFigures:
         rmse_all_steps_m=rmse_all.tolist(),
         rmse_lateral_m=acc.rmse_axes[mode][0].compute().cpu()[at].tolist(),
         rmse_longitudinal_m=acc.rmse_axes[mode][1].compute().cpu()[at].tolist(),
+        rmse_lane_change_m=acc.rmse_lane_change[mode].compute().cpu()[at].tolist(),
     )
 
 

@@ -267,6 +267,8 @@ def evaluate(
         miss_rate=float(acc.miss.compute()),
         miss_threshold_m=float(options.miss_threshold_m),
         maneuver_accuracy=None if acc.maneuvers is None else acc.maneuvers.as_dict(),
+        lane_change_samples=acc.lane_change_samples,
+        mode_spread_lateral_m=acc.spread_lateral.compute().cpu()[at].tolist(),
         calibration=calibration_figures(acc),
         data=dict(provenance.data_summary or {}),
     )

@@ -236,6 +236,37 @@ class HorizonRMSE(_StepMean):
         return self._mean().sqrt()
 
 
+class ModeSpread(_StepMean):
+    """How far apart the modes' means lie along one axis: per sample and future step the
+    standard deviation over the M modes (population, ddof 0) of the means' ``axis``
+    coordinate, averaged over the samples where the step is known. ``compute() -> (F,)``
+    float64, metres; 0 for a single-mode model.
+
+    ``update(means (B, M, F, 2), mask (B, F))``.
+
+    A multimodal model whose lateral spread (``axis=0``) stays near 0 predicts the same lateral
+    motion for every lateral maneuver: its lane-change modes are not told apart from lane
+    keeping (docs/evaluation.md).
+
+    Args:
+        num_steps: F.
+        axis: 0 for the lateral (x), 1 for the longitudinal (y) coordinate.
+    """
+
+    def __init__(self, num_steps: int, axis: int = 0, **kwargs: Any) -> None:
+        super().__init__(num_steps, **kwargs)
+        if axis not in (0, 1):
+            raise ValueError(f"axis must be 0 (lateral) or 1 (longitudinal), got {axis!r}")
+        self.axis = axis
+
+    def update(self, means: torch.Tensor, mask: torch.Tensor) -> None:
+        coordinate = means[..., self.axis].double()  # (B, M, F)
+        self._add(coordinate.std(dim=1, correction=0), mask)
+
+    def compute(self) -> torch.Tensor:
+        return self._mean()
+
+
 class GaussianNLL(_StepMean):
     """Mean NLL (nats, density per m^2) per step of the truth under one Gaussian track.
 

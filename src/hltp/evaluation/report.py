@@ -90,6 +90,18 @@ def format_details(result: EvaluationResult) -> str:
                 + ", longitudinal "
                 + " / ".join(_num(v) for v in fig.rmse_longitudinal_m)
             )
+    if result.lane_change_samples:
+        for mode, fig in result.modes.items():
+            if fig.rmse_lane_change_m:
+                lines.append(
+                    f"  RMSE on the {result.lane_change_samples:,} lane changes, {mode} (m): "
+                    + " / ".join(_num(v) for v in fig.rmse_lane_change_m)
+                )
+    if result.num_modes > 1 and result.mode_spread_lateral_m:
+        lines.append(
+            f"  lateral spread of the {result.num_modes} modes (m, mean sd of their lateral "
+            "means): " + " / ".join(_num(v) for v in result.mode_spread_lateral_m)
+        )
     lines.append(
         f"  minADE {_num(result.min_ade_m)} m, minFDE {_num(result.min_fde_m)} m over {result.num_modes} mode(s); "
         f"miss rate (minFDE > {result.miss_threshold_m:g} m) {_num(100 * result.miss_rate, 1)} %"

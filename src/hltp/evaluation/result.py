@@ -45,6 +45,8 @@ class ModeFigures:
         rmse_all_steps_m: RMSE (m) at every future step 1..F.
         rmse_lateral_m, rmse_longitudinal_m: RMSE (m) of the lateral (x) and the longitudinal
             (y) error alone at each horizon (their squares add up to ``rmse_m``'s).
+        rmse_lane_change_m: RMSE (m) at each horizon over the samples whose ground-truth
+            lateral maneuver is a lane change (NaN where there are none).
     """
 
     mode: str
@@ -56,6 +58,7 @@ class ModeFigures:
     rmse_all_steps_m: list[float]
     rmse_lateral_m: list[float] = field(default_factory=list)
     rmse_longitudinal_m: list[float] = field(default_factory=list)
+    rmse_lane_change_m: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -103,6 +106,10 @@ class EvaluationResult:
         miss_rate: share of samples whose minFDE exceeds ``miss_threshold_m``.
         maneuver_accuracy: ``{"lateral", "longitudinal", "joint"}``, None for models
             without maneuver heads.
+        lane_change_samples: samples whose ground-truth lateral maneuver is a lane change
+            (what each mode's ``rmse_lane_change_m`` is over).
+        mode_spread_lateral_m: per horizon, the mean over samples of the standard deviation
+            of the M modes' lateral means (m; :class:`~hltp.evaluation.metrics.ModeSpread`).
         calibration: coverage per horizon and maneuver ECE (:class:`CalibrationFigures`);
             written into the JSON's ``all_modes`` beside the maneuver accuracy.
         recalibration: the post-hoc parameters the model was evaluated with
@@ -128,6 +135,8 @@ class EvaluationResult:
     miss_rate: float
     miss_threshold_m: float
     maneuver_accuracy: dict[str, float] | None
+    lane_change_samples: int = 0
+    mode_spread_lateral_m: list[float] = field(default_factory=list)
     calibration: CalibrationFigures | None = None
     recalibration: dict[str, Any] | None = None
     data: dict[str, Any] = field(default_factory=dict)
@@ -153,6 +162,8 @@ class EvaluationResult:
                 "miss_rate",
                 "miss_threshold_m",
                 "maneuver_accuracy",
+                "lane_change_samples",
+                "mode_spread_lateral_m",
             )
         }
         mode_free.update(calibration)
