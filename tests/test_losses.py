@@ -214,3 +214,87 @@ def test_single_mode_model_uses_its_only_mode() -> None:
     pred = Prediction(gaussians(future[:, None]), torch.zeros(2, 1))
     loss = track_loss(pred, batch, phase="mse")
     assert loss.mse.item() == 0.0 and loss.maneuver.item() == 0.0
+
+
+# ------------------------------------------------------------------ beta-NLL
+
+
+def _one_step_track(mu_x: float, sx: float, sy: float, rho: float = 0.0) -> torch.Tensor:
+    return torch.tensor([[[mu_x, 0.0, sx, sy, rho]]], requires_grad=True)
+
+
+def test_beta_nll_zero_is_the_nll_and_one_weights_by_the_scale() -> None:
+    from hltp.training.losses import gaussian_scale
+
+    future = torch.tensor([[[0.3, 0.0]]])
+    mask = torch.ones(1, 1, dtype=torch.bool)
+    track = _one_step_track(0.0, 0.2, 0.5, 0.5)
+    plain = masked_nll(track, future, mask)
+    assert masked_nll(track, future, mask, beta=0.0).item() == plain.item()
+    scale = 0.2 * 0.5 * math.sqrt(1.0 - 0.25)
+    assert gaussian_scale(track, 0.0, 1.0).item() == pytest.approx(scale)
+    assert masked_nll(track, future, mask, beta=1.0).item() == pytest.approx(plain.item() * scale)
+    assert masked_nll(track, future, mask, beta=0.5).item() == pytest.approx(
+        plain.item() * math.sqrt(scale)
+    )
+
+
+def test_beta_nll_one_gives_the_mean_an_error_times_sy_over_sx_gradient() -> None:
+    # rho = 0: d NLL / d mu_x = -(x - mu_x) / sx^2; times sg(sx sy): -(x - mu_x) sy / sx
+    future = torch.tensor([[[0.3, 0.0]]])
+    mask = torch.ones(1, 1, dtype=torch.bool)
+    for sx, sy in ((0.01, 0.08), (2.0, 4.0)):
+        plain, beta = _one_step_track(0.0, sx, sy), _one_step_track(0.0, sx, sy)
+        masked_nll(plain, future, mask).backward()
+        masked_nll(beta, future, mask, beta=1.0).backward()
+        assert plain.grad[0, 0, 0].item() == pytest.approx(-0.3 / sx**2)
+        assert beta.grad[0, 0, 0].item() == pytest.approx(-0.3 * sy / sx)
+        # the sigmas still get the NLL's gradient, scaled by the (stopped) weight
+        assert beta.grad[0, 0, 2].item() == pytest.approx(plain.grad[0, 0, 2].item() * sx * sy)
+
+
+@pytest.mark.parametrize("beta", [0.25, 0.5, 1.0])
+def test_beta_nll_lower_bound_holds(beta: float) -> None:
+    from hltp.training.losses import beta_nll_lower_bound, gaussian_scale
+
+    g = torch.Generator().manual_seed(0)
+    track = torch.cat(
+        [
+            torch.randn(4000, 1, 2, generator=g),
+            torch.exp(4.0 * torch.randn(4000, 1, 2, generator=g)),
+            0.98 * (2.0 * torch.rand(4000, 1, 1, generator=g) - 1.0),
+        ],
+        dim=-1,
+    )
+    future = track[..., :2] + 1e-3 * torch.randn(4000, 1, 2, generator=g)  # near the means
+    nll = bivariate_gaussian_nll(track, future)
+    weighted = nll * gaussian_scale(track, 0.0, 1.0) ** beta
+    assert weighted.min().item() >= beta_nll_lower_bound(beta)
+    # the bound is reached where the scale is exp(-1 / beta) / (2 pi) and the error 0
+    s = math.exp(-1.0 / beta) / (2.0 * math.pi)
+    at_bound = torch.tensor([[[0.0, 0.0, math.sqrt(s), math.sqrt(s), 0.0]]])
+    value = masked_nll(
+        at_bound, torch.zeros(1, 1, 2), torch.ones(1, 1, dtype=torch.bool), beta=beta
+    )
+    assert value.item() == pytest.approx(beta_nll_lower_bound(beta))
+    with pytest.raises(ValueError, match="beta"):
+        beta_nll_lower_bound(0.0)
+
+
+def test_track_loss_with_beta_uses_the_weighted_nll_and_logs_the_plain_one() -> None:
+    from hltp.training.losses import TrackLossConfig, beta_nll_lower_bound
+
+    future = torch.randn(3, 4, 2, generator=torch.Generator().manual_seed(0))
+    batch = make_batch(future, [1, 0, 2], [0, 2, 1])
+    base = nine_mode_prediction(future, torch.tensor([0, 0, 0]))  # the gt modes 3 m off
+    traj = base.trajectories.detach().clone()
+    traj[..., 2:4] = 0.5  # sigmas of 0.5 m: scale 0.25 m^2
+    pred = Prediction(traj, base.mode_log_probs, base.lat_logits, base.lon_logits)
+    plain = track_loss(pred, batch, phase="nll")
+    beta = track_loss(pred, batch, phase="nll", config=TrackLossConfig(nll_beta=1.0))
+    assert beta.nll.item() == pytest.approx(plain.nll.item())  # logged: the plain NLL
+    assert beta.coordinate.item() != pytest.approx(plain.coordinate.item())
+    assert beta.coordinate_floor == pytest.approx(beta_nll_lower_bound(1.0))
+    assert beta.coordinate_nonnegative.item() >= 0.0
+    mse_phase = track_loss(pred, batch, phase="mse", config=TrackLossConfig(nll_beta=1.0))
+    assert mse_phase.coordinate.item() == pytest.approx(mse_phase.mse.item())

@@ -64,6 +64,8 @@ def test_resolution_order_yaml_then_set_then_flags(tmp_path: Path) -> None:
         ("trainer.epochs=0", "trainer.epochs: must be > 0"),
         ("optim.lr_min=0.1", "optim.lr_min: must be in"),
         ("loss.rho_max=1.0", "loss.rho_max: must be in (0, 1)"),
+        ("loss.nll_beta=1.5", "loss.nll_beta: must be in [0, 1]"),
+        ("loss.nll_beta=-0.1", "loss.nll_beta: must be in [0, 1]"),
         ("optim.betas=[0.9]", "optim.betas"),
         ("trainer.checkpoint_every_n_steps=-1", "trainer.checkpoint_every_n_steps: must be >= 0"),
     ],
@@ -72,6 +74,12 @@ def test_bad_overrides_name_the_key(override: str, message: str) -> None:
     with pytest.raises(ConfigError) as info:
         resolve_config(kind="teacher", overrides=[override])
     assert message in str(info.value)
+
+
+def test_beta_nll_is_refused_with_the_mixture_nll() -> None:
+    assert resolve_config(kind="student", overrides=["loss.nll_beta=0.5"]).loss.nll_beta == 0.5
+    with pytest.raises(ConfigError, match=r"does not apply to loss\.nll: mixture"):
+        resolve_config(kind="student", overrides=["loss.nll_beta=1", "loss.nll=mixture"])
 
 
 @pytest.mark.parametrize("text", ["lr", "=3", "optim..lr=1"])

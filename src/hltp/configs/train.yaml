@@ -36,6 +36,7 @@ loss:
   sigma_min: 0.01      # m, floor of the Gaussians' sigmas in the NLL and the KL
   rho_max: 0.99
   nll: gt-mode         # gt-mode | mixture
+  nll_beta: 0.0        # beta-NLL exponent in [0, 1] (Seitzer et al. 2022) of the gt-mode NLL; 0 = plain NLL
 
 distill:               # student only
   teacher: null        # teacher checkpoint; set by --teacher

@@ -59,6 +59,7 @@ class HltpModule(pl.LightningModule):
             sigma_min=loss.sigma_min,
             rho_max=loss.rho_max,
             nll=loss.nll,
+            nll_beta=loss.nll_beta,
         )
         self.val_metrics = ValidationMetrics(
             config.data.future_steps, self.track_config, config.data.rate_hz

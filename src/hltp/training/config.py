@@ -123,6 +123,7 @@ class LossSection:
     sigma_min: float = SIGMA_MIN_M
     rho_max: float = RHO_MAX
     nll: Literal["gt-mode", "mixture"] = "gt-mode"
+    nll_beta: float = 0.0
 
 
 @dataclass
@@ -428,6 +429,13 @@ def validate(config: TrainConfig) -> None:
         )
     if not 0.0 < config.loss.rho_max < 1.0:
         raise ConfigError(f"loss.rho_max: must be in (0, 1), got {config.loss.rho_max}")
+    if not 0.0 <= config.loss.nll_beta <= 1.0:  # NaN fails too
+        raise ConfigError(f"loss.nll_beta: must be in [0, 1], got {config.loss.nll_beta}")
+    if config.loss.nll_beta > 0.0 and config.loss.nll == "mixture":
+        raise ConfigError(
+            "loss.nll_beta: the beta-NLL weights the ground-truth mode's Gaussian per step; "
+            "it does not apply to loss.nll: mixture"
+        )
     non_negative = {
         "loss.pretrain_epochs": config.loss.pretrain_epochs,
         "optim.grad_clip": config.optim.grad_clip,

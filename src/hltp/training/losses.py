@@ -50,16 +50,48 @@ def masked_nll(
     *,
     sigma_min: float = 0.0,
     rho_max: float = 1.0,
+    beta: float = 0.0,
 ) -> torch.Tensor:
-    """Mean NLL (nats per known step) of one track per scene.
+    """Mean NLL (nats per known step) of one track per scene; with ``beta > 0`` the beta-NLL.
+
+    beta-NLL (Seitzer et al., "On the Pitfalls of Heteroscedastic Uncertainty Estimation with
+    Probabilistic Neural Networks", ICLR 2022) multiplies each step's NLL by the stopped
+    gradient of its variance to the power beta; for the bivariate Gaussian here that is
+    ``w = sg(sx sy sqrt(1 - rho^2))^beta`` (the square root of det Sigma, after the clamps).
+    The NLL's gradient on a mean is its error over sigma^2: steps predicted with a small sigma
+    (lane keeping, laterally exact on lane-centre data) outweigh the uncertain ones (lane
+    changes) by orders of magnitude. ``beta = 1`` makes the mean gradients error times
+    ``sy / sx`` (MSE-like where the sigmas are alike); ``beta = 0`` is the plain NLL.
 
     Args:
         track: (B, F, 5) Gaussian track.
         future: (B, F, 2) ground-truth positions (m).
         future_mask: (B, F) True where the future step is known.
+        sigma_min, rho_max: the clamps of
+            :func:`~hltp.gaussian.bivariate_gaussian_nll`.
+        beta: the beta-NLL exponent, in [0, 1].
     """
     nll = bivariate_gaussian_nll(track, future, sigma_min=sigma_min, rho_max=rho_max)
+    if beta > 0.0:
+        nll = nll * gaussian_scale(track, sigma_min, rho_max).detach() ** beta
     return masked_mean(nll, future_mask)
+
+
+def gaussian_scale(track: torch.Tensor, sigma_min: float, rho_max: float) -> torch.Tensor:
+    """(...) ``sx sy sqrt(1 - rho^2)`` (m^2, the square root of det Sigma) of a (..., 5) track,
+    with the sigma and rho clamps of :func:`~hltp.gaussian.bivariate_gaussian_nll`."""
+    sigma = track[..., 2:4].clamp(min=sigma_min) if sigma_min > 0.0 else track[..., 2:4]
+    rho = track[..., 4].clamp(-rho_max, rho_max) if rho_max < 1.0 else track[..., 4]
+    return sigma.prod(dim=-1) * (1.0 - rho * rho).sqrt()
+
+
+def beta_nll_lower_bound(beta: float) -> float:
+    """A lower bound of the beta-NLL per step for ``0 < beta``: ``w nll >= s^beta log(2 pi s)``
+    with ``s = sx sy sqrt(1 - rho^2)`` (the quadratic term is never negative), whose minimum
+    over ``s > 0`` is ``-1 / (e beta (2 pi)^beta)``."""
+    if beta <= 0.0:
+        raise ValueError(f"beta must be > 0, got {beta}")
+    return -1.0 / (math.e * beta * math.pow(2.0 * math.pi, beta))
 
 
 def masked_mse(
@@ -148,6 +180,8 @@ class TrackLossConfig:
         sigma_min: sigma floor of the NLL (m); keeps the NLL bounded below.
         rho_max: |rho| ceiling of the NLL.
         nll: ``"gt-mode"`` (the ground-truth maneuver's Gaussian, default) or ``"mixture"``.
+        nll_beta: the beta-NLL exponent of the gt-mode NLL (:func:`masked_nll`; 0: the plain
+            NLL, the paper's). The logged ``nll`` stays the plain NLL.
     """
 
     mse_weight: float = 1.0
@@ -155,6 +189,7 @@ class TrackLossConfig:
     sigma_min: float = SIGMA_MIN_M
     rho_max: float = RHO_MAX
     nll: Literal["gt-mode", "mixture"] = "gt-mode"
+    nll_beta: float = 0.0
 
 
 @dataclass
@@ -225,6 +260,18 @@ def track_loss(
     maneuver = maneuver_cross_entropy(prediction, batch)
     if phase == "mse":
         coordinate, floor = mse, 0.0
+        nll = nll.detach()
+    elif phase == "nll" and config.nll_beta > 0.0:
+        weighted = masked_nll(
+            track,
+            batch.future,
+            batch.future_mask,
+            sigma_min=config.sigma_min,
+            rho_max=config.rho_max,
+            beta=config.nll_beta,
+        )
+        coordinate = weighted + config.mse_weight * mse
+        floor = beta_nll_lower_bound(config.nll_beta)
         nll = nll.detach()
     elif phase == "nll":
         coordinate = nll + config.mse_weight * mse
