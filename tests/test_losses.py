@@ -21,6 +21,7 @@ from hltp.training.losses import (
     masked_nll,
     nll_lower_bound,
     track_loss,
+    training_mode,
     trajectory_mixture_nll,
 )
 
@@ -298,3 +299,24 @@ def test_track_loss_with_beta_uses_the_weighted_nll_and_logs_the_plain_one() -> 
     assert beta.coordinate_nonnegative.item() >= 0.0
     mse_phase = track_loss(pred, batch, phase="mse", config=TrackLossConfig(nll_beta=1.0))
     assert mse_phase.coordinate.item() == pytest.approx(mse_phase.mse.item())
+    # the weighted term is the masked beta-NLL of the gt modes, with the clamps applied once
+    gt_tracks = pred.select(training_mode(pred, batch))
+    expected = masked_nll(gt_tracks, batch.future, batch.future_mask, beta=1.0)
+    assert beta.coordinate.item() == pytest.approx(expected.item() + beta.mse.item())
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"nll_beta": 1.5}, r"nll_beta must be in \[0, 1\]"),
+        ({"nll_beta": -0.1}, r"nll_beta must be in \[0, 1\]"),
+        ({"nll_beta": 0.5, "nll": "mixture"}, "does not apply to nll='mixture'"),
+    ],
+)
+def test_track_loss_config_refuses_a_beta_it_cannot_apply(
+    kwargs: dict[str, object], message: str
+) -> None:
+    from hltp.training.losses import TrackLossConfig
+
+    with pytest.raises(ValueError, match=message):
+        TrackLossConfig(**kwargs)  # type: ignore[arg-type]

@@ -28,6 +28,21 @@ RHO_MAX: Final = 0.99
 """Default |rho| ceiling of the training NLL and the distillation KL."""
 
 
+def clamped_sigma_rho(
+    track: torch.Tensor, *, sigma_min: float = 0.0, rho_max: float = 1.0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The (..., 2) sigmas (m) and (...) rho of a (..., 5) track after the clamps of
+    :func:`bivariate_gaussian_nll`: sigmas at least ``sigma_min`` (0: unclamped), rho in
+    ``[-rho_max, rho_max]`` (1: unclamped)."""
+    sigma = track[..., 2:4]
+    rho = track[..., 4]
+    if sigma_min > 0.0:
+        sigma = sigma.clamp(min=sigma_min)
+    if rho_max < 1.0:
+        rho = rho.clamp(-rho_max, rho_max)
+    return sigma, rho
+
+
 def bivariate_gaussian_nll(
     track: torch.Tensor,
     target: torch.Tensor,
@@ -55,12 +70,7 @@ def bivariate_gaussian_nll(
         bounded below by ``log(2 pi sigma_min^2 sqrt(1 - rho_max^2))``.
     """
     mu = track[..., :2]
-    sigma = track[..., 2:4]
-    rho = track[..., 4]
-    if sigma_min > 0.0:
-        sigma = sigma.clamp(min=sigma_min)
-    if rho_max < 1.0:
-        rho = rho.clamp(-rho_max, rho_max)
+    sigma, rho = clamped_sigma_rho(track, sigma_min=sigma_min, rho_max=rho_max)
     d = (target - mu) / sigma
     one_minus_rho2 = 1.0 - rho * rho
     quad = (d[..., 0] ** 2 - 2.0 * rho * d[..., 0] * d[..., 1] + d[..., 1] ** 2) / one_minus_rho2

@@ -21,7 +21,13 @@ from typing import Literal
 import torch
 import torch.nn.functional as F
 
-from hltp.gaussian import LOG_2PI, RHO_MAX, SIGMA_MIN_M, bivariate_gaussian_nll
+from hltp.gaussian import (
+    LOG_2PI,
+    RHO_MAX,
+    SIGMA_MIN_M,
+    bivariate_gaussian_nll,
+    clamped_sigma_rho,
+)
 from hltp.models.output import Prediction
 from hltp.samples.batch import SceneBatch
 
@@ -73,15 +79,22 @@ def masked_nll(
     """
     nll = bivariate_gaussian_nll(track, future, sigma_min=sigma_min, rho_max=rho_max)
     if beta > 0.0:
-        nll = nll * gaussian_scale(track, sigma_min, rho_max).detach() ** beta
+        nll = nll * beta_nll_weight(track, sigma_min, rho_max, beta)
     return masked_mean(nll, future_mask)
+
+
+def beta_nll_weight(
+    track: torch.Tensor, sigma_min: float, rho_max: float, beta: float
+) -> torch.Tensor:
+    """(...) the beta-NLL's per-step weight ``sg(sx sy sqrt(1 - rho^2))^beta`` of a (..., 5)
+    track (:func:`masked_nll`); no gradient flows through it."""
+    return gaussian_scale(track, sigma_min, rho_max).detach() ** beta
 
 
 def gaussian_scale(track: torch.Tensor, sigma_min: float, rho_max: float) -> torch.Tensor:
     """(...) ``sx sy sqrt(1 - rho^2)`` (m^2, the square root of det Sigma) of a (..., 5) track,
     with the sigma and rho clamps of :func:`~hltp.gaussian.bivariate_gaussian_nll`."""
-    sigma = track[..., 2:4].clamp(min=sigma_min) if sigma_min > 0.0 else track[..., 2:4]
-    rho = track[..., 4].clamp(-rho_max, rho_max) if rho_max < 1.0 else track[..., 4]
+    sigma, rho = clamped_sigma_rho(track, sigma_min=sigma_min, rho_max=rho_max)
     return sigma.prod(dim=-1) * (1.0 - rho * rho).sqrt()
 
 
@@ -191,6 +204,12 @@ class TrackLossConfig:
     nll: Literal["gt-mode", "mixture"] = "gt-mode"
     nll_beta: float = 0.0
 
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.nll_beta <= 1.0:
+            raise ValueError(f"nll_beta must be in [0, 1], got {self.nll_beta}")
+        if self.nll_beta > 0.0 and self.nll == "mixture":
+            raise ValueError("nll_beta weights the gt-mode NLL; it does not apply to nll='mixture'")
+
 
 @dataclass
 class TrackLoss:
@@ -250,26 +269,17 @@ def track_loss(
             rho_max=config.rho_max,
         )
     else:
-        nll = masked_nll(
-            track,
-            batch.future,
-            batch.future_mask,
-            sigma_min=config.sigma_min,
-            rho_max=config.rho_max,
-        )
+        per_step_nll = bivariate_gaussian_nll(
+            track, batch.future, sigma_min=config.sigma_min, rho_max=config.rho_max
+        )  # (B, F): computed once, for the logged NLL and for the beta-NLL
+        nll = masked_mean(per_step_nll, batch.future_mask)
     maneuver = maneuver_cross_entropy(prediction, batch)
     if phase == "mse":
         coordinate, floor = mse, 0.0
         nll = nll.detach()
     elif phase == "nll" and config.nll_beta > 0.0:
-        weighted = masked_nll(
-            track,
-            batch.future,
-            batch.future_mask,
-            sigma_min=config.sigma_min,
-            rho_max=config.rho_max,
-            beta=config.nll_beta,
-        )
+        weight = beta_nll_weight(track, config.sigma_min, config.rho_max, config.nll_beta)
+        weighted = masked_mean(per_step_nll * weight, batch.future_mask)
         coordinate = weighted + config.mse_weight * mse
         floor = beta_nll_lower_bound(config.nll_beta)
         nll = nll.detach()
