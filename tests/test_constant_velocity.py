@@ -108,3 +108,25 @@ def test_falls_back_to_speed_along_road_when_previous_step_missing() -> None:
 def test_rejects_bad_parameters(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         ConstantVelocity(**kwargs)
+
+
+def test_cv_speed_extrapolates_the_speed_now_along_the_road() -> None:
+    """``cv-speed`` ignores the positions: a target drifting sideways at 0.5 m/s, whose last
+    position step says 12 m/s but whose speed now is 10 m/s, is predicted 10 t straight ahead
+    (``cv`` follows the positions)."""
+    from hltp.models.registry import build_model
+
+    batch = _scene(torch.tensor([0.5]), torch.tensor([10.0]), torch.tensor([0.0]))
+    batch.visual[0, 0, -1, 1] += 0.4  # the last step 0.4 m further: 12 m/s by differences
+    speed = build_baseline("cv-speed", future_steps=F)
+    assert isinstance(build_model("cv-speed"), ConstantVelocity)
+    assert "cv-speed" in BASELINES
+    times = torch.arange(1, F + 1) * DT
+    means = speed(batch).means[0, 0]  # (F, 2), relative to the target's position now
+    now = batch.visual[0, 0, -1, :2]
+    assert torch.allclose(means - now, torch.stack([torch.zeros(F), 10.0 * times], -1), atol=1e-5)
+    means_cv = ConstantVelocity(future_steps=F)(batch).means[0, 0] - now
+    assert means_cv[-1, 1].item() == pytest.approx(12.0 * 5.0, abs=1e-3)
+    assert means_cv[-1, 0].item() == pytest.approx(0.5 * 5.0, abs=1e-3)
+    with pytest.raises(ValueError, match="velocity must be one of"):
+        ConstantVelocity(velocity="kalman")

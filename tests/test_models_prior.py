@@ -163,3 +163,21 @@ def test_mean_velocity_residuals_move_only_their_own_step():
     integrated = add_prior(decoded, torch.zeros(1, 5, 2), "velocity", 0.2)[0, 0, :, 0]
     assert torch.allclose(mean_v, torch.tensor([0.0, 0.0, 0.6, 0.0, 0.0]))
     assert torch.allclose(integrated, torch.tensor([0.0, 0.0, 0.2, 0.2, 0.2]))
+
+
+@pytest.mark.parametrize("name", ["teacher", "student"])
+def test_the_constant_speed_prior_is_the_cv_speed_baseline(name):
+    """``prior="constant_speed"`` with a silent decoder predicts what ``cv-speed`` does: the
+    speed now straight along the road, whatever the last position step says."""
+    from hltp.models.baselines import build_baseline
+
+    model = build_model(name, prior="constant_speed").eval()
+    _silence_decoder(model)
+    batch = make_scenes(5, 3, history=16, seed=4)
+    batch.visual[:, 0, -1, :2] += 0.3  # the last position step off the speed (both axes)
+    with torch.no_grad():
+        means = model(batch).means  # (B, 9, F, 2)
+        speed = build_baseline("cv-speed")(batch).means[:, 0] - batch.history[:, 0, -1:]
+        cv = ConstantVelocity()(batch).means[:, 0] - batch.history[:, 0, -1:]
+    assert torch.allclose(means, speed[:, None].expand_as(means), atol=1e-4)
+    assert not torch.allclose(means[:, 0], cv, atol=1e-2)

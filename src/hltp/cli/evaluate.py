@@ -22,7 +22,8 @@ if TYPE_CHECKING:
 
 MODES_HELP = "most-likely (default), oracle, best-of-9, a comma list, or all"
 BASELINES_HELP = (
-    "a baseline to evaluate too (repeatable): cv (constant velocity), cv-kalman (Kalman-filtered)"
+    "a baseline to evaluate too (repeatable): cv (constant velocity), cv-speed (from the "
+    "speed now), cv-kalman (Kalman-filtered)"
 )
 
 

@@ -26,7 +26,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--checkpoint", metavar="CKPT", help="a .safetensors checkpoint or run directory"
     )
     source.add_argument(
-        "--baseline", metavar="NAME", help="plot a baseline instead: cv or cv-kalman"
+        "--baseline", metavar="NAME", help="plot a baseline instead: cv, cv-speed or cv-kalman"
     )
     p.add_argument("--data", metavar="DIR", help="the sample cache (hltp prepare --out)")
     p.add_argument("--split", choices=SPLITS, default="test", help="the split (default test)")

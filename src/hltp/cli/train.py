@@ -1,5 +1,5 @@
 """``hltp train teacher|student|student-s|cs-lstm|mha-lstm``: train a model on a prepared-sample
-cache (``cv`` / ``cv-kalman`` are accepted only to say they have nothing to train)."""
+cache (``cv`` / ``cv-speed`` / ``cv-kalman`` are accepted only to say they have nothing to train)."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "kind",
         choices=MODEL_KINDS + UNTRAINABLE_KINDS,
-        help="the model to train (cv and cv-kalman have nothing to train)",
+        help="the model to train (cv, cv-speed and cv-kalman have nothing to train)",
     )
     parser.add_argument("--data", metavar="DIR", help="the sample cache (not needed with --resume)")
     parser.add_argument("--out", required=True, metavar="RUN_DIR", help="the run directory")

@@ -45,7 +45,7 @@ def load_model_under_test(
 
     Args:
         checkpoint: a ``.safetensors`` checkpoint or run directory; or
-        baseline: a name of :data:`hltp.models.baselines.BASELINES` (``cv``, ``cv-kalman``).
+        baseline: a name of :data:`hltp.models.baselines.BASELINES` (``cv``, ``cv-speed``, ``cv-kalman``).
         cache: the data to evaluate on; a baseline takes its rate and future length from it.
         history_steps: the baseline's history view (default: the protocol's full window, the
             teacher's view); refused for checkpoints, which carry their own.

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-UNTRAINED: frozenset[str] = frozenset({"cv", "cv-kalman"})
+UNTRAINED: frozenset[str] = frozenset({"cv", "cv-speed", "cv-kalman"})
 """Kinds evaluated as built (nothing to train)."""
 
 STUDENTS: frozenset[str] = frozenset({"student", "student-s"})
@@ -51,6 +51,7 @@ VARIANTS: dict[str, Variant] = {
     v.name: v
     for v in (
         Variant("cv", "cv", "Constant velocity"),
+        Variant("cv-speed", "cv-speed", "Constant velocity from the speed"),
         Variant("cv-kalman", "cv-kalman", "CV + Kalman filter"),
         Variant("cs-lstm", "cs-lstm", "CS-LSTM"),
         Variant("mha-lstm", "mha-lstm", "MHA-LSTM (re-impl.)"),

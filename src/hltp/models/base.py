@@ -12,6 +12,7 @@ from hltp.models.common import SceneTensors
 from hltp.models.config import ModelConfig
 from hltp.models.decoders import GRUMultimodalDecoder
 from hltp.models.encoders import FeatureScale, RecurrentEmbedding
+from hltp.models.input_frame import to_moving_frame
 from hltp.models.output import Prediction
 from hltp.models.prior import add_prior, constant_velocity_prior
 from hltp.models.swa import build_scene_attention
@@ -117,13 +118,30 @@ class HLTPModel(ConfiguredModel):
             if output.bias is not None:
                 output.bias[rows] = 0.0
 
+    def network_inputs(
+        self, inputs: SceneTensors, with_context: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """What the networks read: S~ (B, S, T, 4), the vision-aware pooling of S in the
+        configured input frame (``config.input_frame``; :mod:`hltp.models.input_frame`; the
+        visual sector always reads the road frame), and, with ``with_context``, M (B, S, T,
+        2) in the same frame (else None)."""
+        visual, context = inputs.visual, inputs.context if with_context else None
+        if self.config.input_frame == "moving":
+            visual, context = to_moving_frame(
+                inputs.visual, inputs.step_mask, self.config.step_s, context, self.config.prior
+            )
+        if self.vision_pooling is not None:
+            visual = self.vision_pooling(inputs.visual, values=visual)
+        return visual, context
+
     def prior(self, inputs: SceneTensors) -> torch.Tensor | None:
         """(B, F, 2) the kinematic prior added to every mode's means (m), or None for the
         paper's absolute parametrisation (``config.prior``; :mod:`hltp.models.prior`)."""
         if self.config.prior == "none":
             return None
+        c = self.config
         return constant_velocity_prior(
-            inputs.visual, inputs.step_mask, self.config.future_steps, self.config.step_s
+            inputs.visual, inputs.step_mask, c.future_steps, c.step_s, c.prior
         )
 
     def to_positions(self, decoded: torch.Tensor, inputs: SceneTensors) -> torch.Tensor:

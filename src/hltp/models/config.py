@@ -26,6 +26,7 @@ from typing import Any, Literal
 
 from hltp.errors import ConfigError
 from hltp.models.decoders import STEP_EMBEDDING_INITS, StepEmbeddingInit
+from hltp.models.input_frame import INPUT_FRAMES, InputFrame
 from hltp.models.prior import RESIDUALS, TRAJECTORY_PRIORS, Residual, TrajectoryPrior
 
 ModelKind = Literal["teacher", "student"]
@@ -114,7 +115,12 @@ class ModelConfig:
             its time, ``"position"`` displacements (m)
             (:mod:`hltp.models.prior`).
         step_s: period of the history and future steps (s), 0.2 at the protocol's 5 Hz;
-            used by the prior and the integration.
+            used by the prior, the integration and the moving input frame.
+        input_frame: the frame the networks read the history in
+            (:mod:`hltp.models.input_frame`): ``"road"`` (default) the paper's S,
+            ``"moving"`` S relative to the target's constant-velocity motion (positions
+            minus the prior's velocity times the time, the target's speed minus its speed
+            now), so that a uniform change of speed does not change what the networks read.
     """
 
     kind: ModelKind
@@ -156,6 +162,7 @@ class ModelConfig:
     prior: TrajectoryPrior = "constant_velocity"
     residual: Residual = "velocity"
     step_s: float = 0.2
+    input_frame: InputFrame = "road"
 
     def __post_init__(self) -> None:
         _validate(self)
@@ -271,6 +278,10 @@ def _validate(c: ModelConfig) -> None:
         f"step_embedding_init must be one of {STEP_EMBEDDING_INITS}, got {c.step_embedding_init!r}",
     )
     need(c.residual in RESIDUALS, f"residual must be one of {RESIDUALS}, got {c.residual!r}")
+    need(
+        c.input_frame in INPUT_FRAMES,
+        f"input_frame must be one of {INPUT_FRAMES}, got {c.input_frame!r}",
+    )
     need(c.step_s > 0, f"step_s must be > 0 (s), got {c.step_s}")
     need(0.0 < c.rho_limit < 1.0, f"rho_limit must be in (0, 1), got {c.rho_limit}")
     need(

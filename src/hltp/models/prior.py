@@ -57,8 +57,8 @@ from typing import Literal
 
 import torch
 
-TrajectoryPrior = Literal["none", "constant_velocity"]
-TRAJECTORY_PRIORS: tuple[str, ...] = ("none", "constant_velocity")
+TrajectoryPrior = Literal["none", "constant_velocity", "constant_speed"]
+TRAJECTORY_PRIORS: tuple[str, ...] = ("none", "constant_velocity", "constant_speed")
 Residual = Literal["position", "velocity", "mean_velocity", "mean_acceleration"]
 RESIDUALS: tuple[str, ...] = ("position", "velocity", "mean_velocity", "mean_acceleration")
 
@@ -82,19 +82,52 @@ def last_velocity(
     return torch.where(usable[:, None], from_positions, along_road)
 
 
-def constant_velocity_prior(
-    visual: torch.Tensor, step_mask: torch.Tensor, future_steps: int, step_s: float
+def prior_velocity(
+    visual: torch.Tensor,
+    step_mask: torch.Tensor,
+    step_s: float,
+    prior: TrajectoryPrior = "constant_velocity",
 ) -> torch.Tensor:
-    """(B, F, 2) the constant-velocity displacement of the target (m, relative to now).
+    """(B, 2) float32 the target's velocity (m/s) a prior extrapolates.
+
+    ``"constant_velocity"`` (and ``"none"``, for the moving input frame): the
+    constant-velocity baseline's :func:`last_velocity`. ``"constant_speed"``: the target's
+    speed now (S2 of its last step) straight along the road, ``(0, v)``. The second does not
+    difference positions: on data whose positions are noisier than their speeds (NGSIM
+    US-101 as CommonRoad publishes it: 10 Hz position steps off the speed by 1 m/s at the
+    90th percentile) it is the steadier estimate; lateral motion is left to the decoder.
+
+    Args:
+        visual: (B, S, T, 4) cleaned S (slot 0 the target; channels x, y, speed, accel).
+        step_mask: (B, S, T) bool.
+        step_s: period of the history steps (s).
+        prior: which estimate.
+    """
+    target = visual[:, 0].float()
+    speed = target[:, -1, 2]
+    if prior == "constant_speed":
+        return torch.stack([torch.zeros_like(speed), speed], dim=-1)
+    return last_velocity(target[..., :2], step_mask[:, 0], speed, step_s)
+
+
+def constant_velocity_prior(
+    visual: torch.Tensor,
+    step_mask: torch.Tensor,
+    future_steps: int,
+    step_s: float,
+    prior: TrajectoryPrior = "constant_velocity",
+) -> torch.Tensor:
+    """(B, F, 2) the target's displacement under the prior (m, relative to now):
+    :func:`prior_velocity` times the time of each future step.
 
     Args:
         visual: (B, S, T, 4) cleaned S (slot 0 the target; channels x, y, speed, accel).
         step_mask: (B, S, T) bool.
         future_steps: F.
         step_s: period of the history and future steps (s).
+        prior: ``"constant_velocity"`` or ``"constant_speed"``.
     """
-    target = visual[:, 0].float()
-    velocity = last_velocity(target[..., :2], step_mask[:, 0], target[:, -1, 2], step_s)
+    velocity = prior_velocity(visual, step_mask, step_s, prior)
     times = torch.arange(1, future_steps + 1, device=visual.device, dtype=velocity.dtype)
     return velocity[:, None, :] * (times * step_s)[None, :, None]
 

@@ -50,7 +50,7 @@ class HLTPStudent(HLTPModel):
             (B, 3) and lon_logits (B, 3) float32 (None for a single-mode model).
         """
         x = clean_inputs(visual, step_mask, vehicle_mask, self.history_steps)
-        s_tilde = x.visual if self.vision_pooling is None else self.vision_pooling(x.visual)
+        s_tilde, _ = self.network_inputs(x)
         # F~ = Linear(ELU(GRU(S~))); the keys and values read F~ of every slot, computed
         # from the GRU states through the folded linear maps (same function, fewer FLOPs).
         states = self.embedding.states(self.feature_scale(s_tilde), x.vehicle_mask)

@@ -107,15 +107,15 @@ class HLTPTeacher(HLTPModel):
             (B, 3) and lon_logits (B, 3) float32 (None for a single-mode model).
         """
         x = clean_inputs(visual, step_mask, vehicle_mask, self.history_steps, context, grid_cell)
-        s_tilde = x.visual if self.vision_pooling is None else self.vision_pooling(x.visual)
+        s_tilde, framed_context = self.network_inputs(x, with_context=self.surround is not None)
         scaled = self.feature_scale(s_tilde)
         features = self.embedding(scaled, x.vehicle_mask)  # (B, S, T, E)
         o_vis = self.attention(features[:, 0], features, scaled, x.step_mask)
         slot = torch.arange(x.vehicle_mask.shape[1], device=visual.device)
         node_mask = (x.vehicle_mask & x.step_mask.any(dim=-1)) | (slot == 0)[None, :]
         o_sur = None
-        if self.surround is not None:
-            o_sur = self.surround(x.context, x.grid_cell, node_mask)
+        if self.surround is not None and framed_context is not None:
+            o_sur = self.surround(framed_context, x.grid_cell, node_mask)
         if isinstance(self.fusion, SceneTransformer):
             hidden = self.fusion(o_vis, o_sur, node_mask)
         elif isinstance(self.fusion, AdditiveFusion):

@@ -124,9 +124,16 @@ class VisionAwarePooling(nn.Module):
         is_target = torch.arange(visual.shape[1], device=visual.device)[None, :, None] == 0
         return torch.where(is_target, torch.ones_like(h), h)
 
-    def forward(self, visual: torch.Tensor) -> torch.Tensor:
-        """(B, S, T, 4) the vision-aware vectors S~ = H_vision (.) S."""
-        return visual * self.weights(visual)[..., None].to(visual.dtype)
+    def forward(self, visual: torch.Tensor, values: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, S, T, 4) the vision-aware vectors S~ = H_vision (.) S.
+
+        Args:
+            visual: (B, S, T, 4) S in the road frame: the sector reads it.
+            values: (B, S, T, 4) what the weights multiply (default ``visual``): S in
+                another input frame (:mod:`hltp.models.input_frame`).
+        """
+        values = visual if values is None else values
+        return values * self.weights(visual)[..., None].to(values.dtype)
 
 
 def vision_pooling_from_config(config: ModelConfig) -> VisionAwarePooling | None:

@@ -38,7 +38,7 @@ BASELINE_KINDS: tuple[str, ...] = ("cs-lstm", "mha-lstm")
 """The trainable baselines: trained from the data alone, like the teacher (no distillation,
 no ablations)."""
 
-UNTRAINABLE_KINDS: tuple[str, ...] = ("cv", "cv-kalman")
+UNTRAINABLE_KINDS: tuple[str, ...] = ("cv", "cv-speed", "cv-kalman")
 """Models without parameters: evaluated as built (``hltp evaluate --baseline NAME``)."""
 
 STUDENT_KINDS: tuple[str, ...] = ("student", "student-s")

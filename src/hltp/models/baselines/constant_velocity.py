@@ -3,7 +3,15 @@
 Velocity is the difference of the target's last two history positions divided by the step
 period (at 5 Hz: the last two 5 Hz points, as the reference figure of the anchors used).
 Where either of those two steps is unobserved, the velocity falls back to the target's
-current speed straight along the road (``(0, speed)`` in the road frame). Each future step
+current speed straight along the road (``(0, speed)`` in the road frame).
+
+``cv-speed`` (``velocity="speed"``) always takes that second estimate: the target's speed now
+straight along the road, lateral velocity 0. It does not difference positions, so it does not
+carry their noise: on the NGSIM US-101 windows of CommonRoad, whose 10 Hz position steps
+differ from the published speed by 1 m/s at the 90th percentile, it is the better
+extrapolation (docs/results, "Transfer to US-101"). ``cv`` stays the benchmark's baseline.
+
+Each future step
 is a Gaussian with a fixed, isotropic ``sigma`` (no correlation): the baseline has no notion
 of uncertainty, so its NLL only says how a fixed-width Gaussian around it would score.
 """
@@ -17,6 +25,8 @@ from hltp.models.output import Prediction
 from hltp.models.prior import last_velocity
 from hltp.samples.batch import SceneBatch
 
+VELOCITY_ESTIMATES: tuple[str, ...] = ("last_two", "speed")
+
 
 class ConstantVelocity(nn.Module):
     """Single-mode constant-velocity predictor (no parameters).
@@ -24,6 +34,8 @@ class ConstantVelocity(nn.Module):
     Args:
         future_steps: F, number of future steps to emit (25 = 5 s at 5 Hz).
         sigma: fixed standard deviation (m) of both coordinates at every step.
+        velocity: ``"last_two"`` (default) the last two history positions (fallback: the
+            speed along the road), ``"speed"`` the speed now along the road.
 
     ``forward(batch) -> Prediction`` with trajectories (B, 1, F, 5), mode_log_probs (B, 1)
     zeros, and no maneuver logits.
@@ -33,20 +45,27 @@ class ConstantVelocity(nn.Module):
     history_steps = 2
     """Only the two most recent history steps are read."""
 
-    def __init__(self, future_steps: int = 25, sigma: float = 1.0) -> None:
+    def __init__(
+        self, future_steps: int = 25, sigma: float = 1.0, velocity: str = "last_two"
+    ) -> None:
         super().__init__()
         if future_steps < 1:
             raise ValueError(f"future_steps must be >= 1, got {future_steps}")
         if not sigma > 0:
             raise ValueError(f"sigma must be > 0, got {sigma}")
+        if velocity not in VELOCITY_ESTIMATES:
+            raise ValueError(f"velocity must be one of {VELOCITY_ESTIMATES}, got {velocity!r}")
         self.future_steps = int(future_steps)
         self.sigma = float(sigma)
+        self.velocity_estimate = velocity
 
     def velocity(self, batch: SceneBatch) -> torch.Tensor:
-        """(B, 2) target velocity (m/s) from its last two history steps (fallback: speed)."""
-        return last_velocity(
-            batch.history[:, 0], batch.step_mask[:, 0], batch.target_speed, batch.dt
-        )
+        """(B, 2) target velocity (m/s): from its last two history steps (fallback: speed),
+        or its speed along the road (``velocity="speed"``)."""
+        speed = batch.target_speed
+        if self.velocity_estimate == "speed":
+            return torch.stack([torch.zeros_like(speed), speed], dim=-1).to(batch.history.dtype)
+        return last_velocity(batch.history[:, 0], batch.step_mask[:, 0], speed, batch.dt)
 
     def forward(self, batch: SceneBatch) -> Prediction:
         history = batch.history[:, 0]  # (B, T, 2)
