@@ -58,6 +58,8 @@ class ConstantVelocity(nn.Module):
         self.future_steps = int(future_steps)
         self.sigma = float(sigma)
         self.velocity_estimate = velocity
+        if velocity == "speed":
+            self.history_steps = 1  # the last step's speed only
 
     def velocity(self, batch: SceneBatch) -> torch.Tensor:
         """(B, 2) target velocity (m/s): from its last two history steps (fallback: speed),
