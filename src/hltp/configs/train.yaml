@@ -17,6 +17,9 @@ data:
   rate_hz: 5.0
   window: recent       # recent | initial (students only: the oldest history_steps of the 3 s)
   num_workers: 0
+  noise_position_m: 0.0        # training-time noise on the history (sd per axis, m); 0 = none
+  noise_speed_mps: 0.0         # ... on the speeds (m/s)
+  noise_acceleration_mps2: 0.0 # ... on the accelerations (m/s^2)
   train_split: train
   val_split: val
 

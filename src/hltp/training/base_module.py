@@ -18,6 +18,7 @@ from lightning.pytorch.utilities.types import OptimizerLRSchedulerConfig
 
 from hltp.errors import ConfigError
 from hltp.models.output import Prediction
+from hltp.samples.augment import HistoryNoise
 from hltp.samples.batch import SceneBatch
 from hltp.training.config import TrainConfig, from_dict, to_dict
 from hltp.training.losses import Phase, TrackLoss, TrackLossConfig
@@ -64,6 +65,25 @@ class HltpModule(pl.LightningModule):
         self.val_metrics = ValidationMetrics(
             config.data.future_steps, self.track_config, config.data.rate_hz
         )
+        self.history_noise = HistoryNoise(
+            config.data.noise_position_m,
+            config.data.noise_speed_mps,
+            config.data.noise_acceleration_mps2,
+        )
+
+    def on_after_batch_transfer(self, batch: Any, dataloader_idx: int) -> Any:
+        """Training batches get the configured history noise (``data.noise_*``); validation
+        and test batches are never perturbed. The draws come from torch's global generator,
+        which ``hltp train --seed`` seeds."""
+        trainer = self._trainer
+        if (
+            self.history_noise.active
+            and trainer is not None
+            and trainer.training
+            and isinstance(batch, SceneBatch)
+        ):
+            return self.history_noise(batch)
+        return batch
 
     # ------------------------------------------------------------------ shared pieces
     @property

@@ -71,6 +71,10 @@ class DataSection:
     future_steps: future steps (25 = 5 s at 5 Hz).
     rate_hz: sampling rate of the steps (Hz).
     num_workers: DataLoader worker processes.
+    noise_position_m, noise_speed_mps, noise_acceleration_mps2: sds of the independent
+        Gaussian noise added to every vehicle's history positions (m, per axis), speeds
+        (m/s) and accelerations (m/s^2) of the training batches only
+        (:class:`hltp.samples.augment.HistoryNoise`; not in the paper); 0 = none.
     train_split, val_split: split names of the cache.
     """
 
@@ -82,6 +86,9 @@ class DataSection:
     rate_hz: float = 5.0
     window: Literal["recent", "initial"] = "recent"
     num_workers: int = 0
+    noise_position_m: float = 0.0
+    noise_speed_mps: float = 0.0
+    noise_acceleration_mps2: float = 0.0
     train_split: str = "train"
     val_split: str = "val"
 
@@ -440,6 +447,9 @@ def validate(config: TrainConfig) -> None:
         "loss.pretrain_epochs": config.loss.pretrain_epochs,
         "optim.grad_clip": config.optim.grad_clip,
         "data.num_workers": config.data.num_workers,
+        "data.noise_position_m": config.data.noise_position_m,
+        "data.noise_speed_mps": config.data.noise_speed_mps,
+        "data.noise_acceleration_mps2": config.data.noise_acceleration_mps2,
         "trainer.checkpoint_every_n_steps": config.trainer.checkpoint_every_n_steps,
         "trainer.patience": config.trainer.patience,
     }
