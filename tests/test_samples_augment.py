@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import pytest
 import torch
 
@@ -66,9 +64,17 @@ def test_only_training_batches_are_perturbed() -> None:
     )
     module = module_for(config)
     batch = make_scenes(4, 3, history=16, seed=3)
-    module._trainer = SimpleNamespace(training=True)  # type: ignore[assignment]
-    assert not torch.equal(module.on_after_batch_transfer(batch, 0).visual, batch.visual)
-    module._trainer = SimpleNamespace(training=False)  # type: ignore[assignment]
-    assert module.on_after_batch_transfer(batch, 0) is batch
+    assert not torch.equal(module.training_batch(batch).visual, batch.visual)
+    # the training step perturbs; validation runs the model on the batch as it is
+    module.log = lambda *args, **kwargs: None  # type: ignore[method-assign]  # no Trainer here
+    module._log_lr = lambda: None  # type: ignore[method-assign]
+    seen = []
+    module.model.register_forward_pre_hook(lambda _m, args: seen.append(args[0].visual))
+    module.training_step(batch, 0)
+    assert not torch.equal(seen[-1], batch.visual)
+    module.validation_step(batch, 0)
+    assert torch.equal(seen[-1], batch.visual)
+    plain = module_for(resolve_config(kind="student", overrides=["distill.modulation=none"]))
+    assert plain.training_batch(batch) is batch
     with pytest.raises(ConfigError, match=r"data\.noise_speed_mps: must be >= 0"):
         resolve_config(kind="student", overrides=["data.noise_speed_mps=-1"])

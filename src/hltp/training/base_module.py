@@ -71,19 +71,12 @@ class HltpModule(pl.LightningModule):
             config.data.noise_acceleration_mps2,
         )
 
-    def on_after_batch_transfer(self, batch: Any, dataloader_idx: int) -> Any:
-        """Training batches get the configured history noise (``data.noise_*``); validation
-        and test batches are never perturbed. The draws come from torch's global generator,
-        which ``hltp train --seed`` seeds."""
-        trainer = self._trainer
-        if (
-            self.history_noise.active
-            and trainer is not None
-            and trainer.training
-            and isinstance(batch, SceneBatch)
-        ):
-            return self.history_noise(batch)
-        return batch
+    def training_batch(self, batch: SceneBatch) -> SceneBatch:
+        """A training batch as the model sees it: with the configured history noise
+        (``data.noise_*``; the batch itself when there is none). Only the training steps call
+        it, so validation and test batches are never perturbed. The draws come from torch's
+        global generator, which ``hltp train --seed`` seeds."""
+        return self.history_noise(batch)
 
     # ------------------------------------------------------------------ shared pieces
     @property

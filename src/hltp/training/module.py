@@ -58,6 +58,7 @@ class TeacherModule(HltpModule):
     NLL + MSE) + maneuver CE."""
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:
+        batch = self.training_batch(batch)
         prediction = self.model(batch)
         loss = track_loss(prediction, batch, phase=self.phase, config=self.track_config)
         total = loss.total
@@ -177,6 +178,7 @@ class StudentModule(HltpModule):
         return [{"params": params, "name": "kdm"}] if params else []
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:
+        batch = self.training_batch(batch)
         prediction = self.model(batch)
         teacher_prediction = self.teacher_prediction(batch)
         track = track_loss(prediction, batch, phase=self.phase, config=self.track_config)
