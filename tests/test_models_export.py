@@ -27,14 +27,16 @@ def exported(tmp_path_factory):
         ("student", {}),
         ("student-s", {}),
         ("student-e", {"multimodal": False}),
+        ("student-moving", {"input_frame": "moving", "prior": "constant_speed"}),
     ):
-        model = build_model("student" if name == "student-e" else name, **overrides).eval()
+        base = "student-s" if name == "student-s" else "student"
+        model = build_model(base, **overrides).eval()
         path = export_onnx(model, tmp_path_factory.mktemp(name) / "model.onnx")
         out[name] = (model, onnx_session(path, threads=1), path)
     return out
 
 
-@pytest.mark.parametrize("name", ["student", "student-s", "student-e"])
+@pytest.mark.parametrize("name", ["student", "student-s", "student-e", "student-moving"])
 @pytest.mark.parametrize(
     ("batch_size", "neighbours", "history"), [(1, 0, 8), (1, 7, 8), (6, 4, 12), (64, 12, 8)]
 )
