@@ -63,6 +63,11 @@ Residual = Literal["position", "velocity", "mean_velocity", "mean_acceleration"]
 RESIDUALS: tuple[str, ...] = ("position", "velocity", "mean_velocity", "mean_acceleration")
 
 
+def along_road(speed: torch.Tensor) -> torch.Tensor:
+    """(B, 2) the velocity ``(0, v)`` (m/s) of (B,) speeds ``v`` straight along the road (+y)."""
+    return torch.stack([torch.zeros_like(speed), speed], dim=-1)
+
+
 def last_velocity(
     positions: torch.Tensor, observed: torch.Tensor, speed: torch.Tensor, step_s: float
 ) -> torch.Tensor:
@@ -74,12 +79,12 @@ def last_velocity(
         speed: (B,) the target's speed now (m/s), the fallback along the road (+y).
         step_s: the period between history steps (s).
     """
-    along_road = torch.stack([torch.zeros_like(speed), speed], dim=-1).to(positions.dtype)
+    straight_on = along_road(speed).to(positions.dtype)
     if positions.shape[1] < 2:
-        return along_road
+        return straight_on
     from_positions = (positions[:, -1] - positions[:, -2]) / step_s
     usable = observed[:, -1] & observed[:, -2]
-    return torch.where(usable[:, None], from_positions, along_road)
+    return torch.where(usable[:, None], from_positions, straight_on)
 
 
 def prior_velocity(
@@ -94,7 +99,7 @@ def prior_velocity(
     constant-velocity baseline's :func:`last_velocity`. ``"constant_speed"``: the target's
     speed now (S2 of its last step) straight along the road, ``(0, v)``. The second does not
     difference positions: on data whose positions are noisier than their speeds (NGSIM
-    US-101 as CommonRoad publishes it: 10 Hz position steps off the speed by 1 m/s at the
+    US-101 as CommonRoad publishes it: 5 Hz position steps off the speed by 1.31 m/s at the
     90th percentile) it is the steadier estimate; lateral motion is left to the decoder.
 
     Args:
@@ -106,7 +111,7 @@ def prior_velocity(
     target = visual[:, 0].float()
     speed = target[:, -1, 2]
     if prior == "constant_speed":
-        return torch.stack([torch.zeros_like(speed), speed], dim=-1)
+        return along_road(speed)
     return last_velocity(target[..., :2], step_mask[:, 0], speed, step_s)
 
 

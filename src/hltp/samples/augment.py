@@ -3,7 +3,7 @@ the paper.
 
 Why: a model trained on clean tracks (the hand re-extracted I-80 piece: position steps that
 agree with the speed to 0.02 m/s at the median) reads the noise of raw tracks (NGSIM US-101:
-10 Hz position steps off the speed by 1.0 m/s at the 90th percentile, accelerations of
+5 Hz position steps off the speed by 1.31 m/s at the 90th percentile, accelerations of
 2.8 m/s^2 at the 90th percentile against 1.1 m/s^2) as driving, and predicts maneuvers that
 are not there (docs/results, "Transfer to US-101"). Adding independent Gaussian noise to what
 it reads during training teaches it that such wiggles are not maneuvers.

@@ -7,8 +7,8 @@ current speed straight along the road (``(0, speed)`` in the road frame).
 
 ``cv-speed`` (``velocity="speed"``) always takes that second estimate: the target's speed now
 straight along the road, lateral velocity 0. It does not difference positions, so it does not
-carry their noise: on the NGSIM US-101 windows of CommonRoad, whose 10 Hz position steps
-differ from the published speed by 1 m/s at the 90th percentile, it is the better
+carry their noise: on the NGSIM US-101 windows of CommonRoad, whose 5 Hz position steps
+differ from the published speed by 1.31 m/s at the 90th percentile, it is the better
 extrapolation (docs/results, "Transfer to US-101"). ``cv`` stays the benchmark's baseline.
 
 Each future step
@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from hltp.models.output import Prediction
-from hltp.models.prior import last_velocity
+from hltp.models.prior import along_road, last_velocity
 from hltp.samples.batch import SceneBatch
 
 VELOCITY_ESTIMATES: tuple[str, ...] = ("last_two", "speed")
@@ -66,7 +66,7 @@ class ConstantVelocity(nn.Module):
         or its speed along the road (``velocity="speed"``)."""
         speed = batch.target_speed
         if self.velocity_estimate == "speed":
-            return torch.stack([torch.zeros_like(speed), speed], dim=-1).to(batch.history.dtype)
+            return along_road(speed).to(batch.history.dtype)
         return last_velocity(batch.history[:, 0], batch.step_mask[:, 0], speed, batch.dt)
 
     def forward(self, batch: SceneBatch) -> Prediction:
