@@ -17,6 +17,7 @@ EXPERIMENT_NAMES: tuple[str, ...] = (
     "protocols",
     "distillation",
     "parametrisation",
+    "robustness",
 )
 """Experiments of :data:`hltp.experiments.EXPERIMENTS` (kept here so --help needs no torch)."""
 
@@ -37,8 +38,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
             "best-of-9; distillation: the student without teacher, with fixed weights and "
             "with KDM, paired differences over seeds and a bootstrap over test vehicles; "
             "parametrisation: the decoder's output forms (no prior, constant-velocity prior "
-            "with displacements or with integrated velocities), and with --transfer-data the "
-            "same models on another cache."
+            "with displacements or with integrated velocities); robustness: the moving input "
+            "frame, the constant-speed prior and history noise in training, against constant "
+            "velocity. parametrisation and robustness with --transfer-data: the same models "
+            "on another cache."
         ),
     )
     parser.add_argument("name", choices=EXPERIMENT_NAMES, help="the experiment")
@@ -72,8 +75,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--transfer-data",
         metavar="DIR",
-        help="parametrisation: also evaluate the trained models on this cache's --split "
-        "(e.g. US-101 prepared with --split 0,0,1); writes OUT/transfer.md and .csv",
+        help="parametrisation, robustness: also evaluate the trained models on this cache's "
+        "--split (e.g. US-101 prepared with --split 0,0,1); writes OUT/transfer.md "
+        "(parametrisation) or OUT/robustness_transfer.md (robustness) and their CSVs",
     )
     parser.add_argument(
         "--teacher",

@@ -451,7 +451,7 @@ EXPERIMENTS: dict[str, Callable[[Context], list[Path]]] = {
 }
 """Experiment name -> function (``hltp experiment NAME``)."""
 
-TRANSFER_EXPERIMENTS: tuple[str, ...] = ("parametrisation",)
+TRANSFER_EXPERIMENTS: tuple[str, ...] = ("parametrisation", "robustness")
 """The experiments that evaluate their models on a second cache (``--transfer-data``)."""
 
 TEACHER_EXPERIMENTS: tuple[str, ...] = (
@@ -464,7 +464,7 @@ TEACHER_EXPERIMENTS: tuple[str, ...] = (
 )
 """The experiments that can take a teacher trained elsewhere (``--teacher``): those whose
 students all distil from the ``teacher`` variant (``components`` also trains the teacher
-ablations B and C, ``parametrisation`` has no teacher)."""
+ablations B and C, ``parametrisation`` and ``robustness`` have no teacher)."""
 
 
 def run_experiment(

@@ -46,6 +46,17 @@ class Variant:
         return self.kind not in UNTRAINED
 
 
+MOVING_FRAME: tuple[str, ...] = ("model.overrides.input_frame=moving",)
+CONSTANT_SPEED: tuple[str, ...] = ("model.overrides.prior=constant_speed",)
+ROBUSTNESS_NOISE: dict[str, float] = {
+    "noise_position_m": 0.1,
+    "noise_speed_mps": 0.2,
+    "noise_acceleration_mps2": 1.0,
+}
+"""The history noise of the robustness experiment's last student (sds: m per axis, m/s,
+m/s^2): about the excess of raw NGSIM's (US-101) position, speed and acceleration noise over
+the re-extracted I-80 piece's (docs/results, "Transfer to US-101")."""
+
 TEACHER = Variant("teacher", "teacher", "HLTP teacher")
 VARIANTS: dict[str, Variant] = {
     v.name: v
@@ -111,6 +122,30 @@ VARIANTS: dict[str, Variant] = {
             "student",
             "constant-velocity prior + integrated velocities (default)",
             overrides=("distill.modulation=none", "model.overrides.residual=velocity"),
+        ),
+        # the robustness experiment: each row adds one change to the one above it
+        Variant(
+            "student-none-moving",
+            "student",
+            "moving input frame",
+            overrides=("distill.modulation=none", *MOVING_FRAME),
+        ),
+        Variant(
+            "student-none-moving-speed",
+            "student",
+            "moving frame + constant-speed prior",
+            overrides=("distill.modulation=none", *MOVING_FRAME, *CONSTANT_SPEED),
+        ),
+        Variant(
+            "student-none-moving-speed-noise",
+            "student",
+            "moving frame + constant-speed prior + history noise",
+            overrides=(
+                "distill.modulation=none",
+                *MOVING_FRAME,
+                *CONSTANT_SPEED,
+                *(f"data.{key}={value:g}" for key, value in ROBUSTNESS_NOISE.items()),
+            ),
         ),
     )
 }
@@ -230,6 +265,15 @@ DISTILLATION = ("cv", "teacher", "student-none", "student-F", "student")
 """The distillation experiment: a student without teacher, with fixed weights (F), with KDM."""
 PARAMETRISATION = ("cv", "student-none-paper", "student-none-position", "student-none-velocity")
 """The parametrisation experiment: the student's output forms, without a teacher."""
+ROBUSTNESS = (
+    "cv",
+    "cv-speed",
+    "student-none",
+    "student-none-moving",
+    "student-none-moving-speed",
+    "student-none-moving-speed-noise",
+)
+"""The robustness experiment: the input frame, the prior and history noise, without a teacher."""
 OBSERVATION = register([observation_variant(t) for t in OBSERVATION_STEPS])
 OBSERVATION_INITIAL = register([observation_variant(t, "initial") for t in OBSERVATION_STEPS])
 SWA_STRIDE_NAMES = register(swa_stride_variants())
