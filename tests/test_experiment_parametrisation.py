@@ -4,26 +4,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
 import pytest
-import yaml
 
 from _training_cache import make_cache
+from _variant_tables import check_rmse_tables, read_table, run_configs
 from hltp.cli.main import main
 from hltp.experiments.specs import PARAMETRISATION, VARIANTS
-
-HORIZONS = ["1 s", "2 s", "3 s", "4 s", "5 s", "AVG"]
 
 
 @pytest.fixture(scope="module")
 def caches(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("data")
     return make_cache(root / "a"), make_cache(root / "b", seed=7)
-
-
-def read_table(path: Path) -> pd.DataFrame:
-    return pd.read_csv(path, comment="#")
 
 
 def test_the_variants_differ_only_in_the_parametrisation() -> None:
@@ -43,18 +35,10 @@ def test_parametrisation_quick_with_transfer(caches: tuple[Path, Path], tmp_path
     assert main([*args, "--transfer-data", str(elsewhere)]) == 0
     labels = [VARIANTS[n].label for n in PARAMETRISATION]
     for stem in ("parametrisation", "transfer"):
-        likely, best = read_table(tmp_path / f"{stem}.csv"), read_table(tmp_path / f"{stem}_2.csv")
-        assert likely["model"].tolist() == labels == best["model"].tolist()
-        for column in HORIZONS:
-            assert np.all(likely[f"{column}_mean"] > 0)
-            # the best of 9 modes is never worse than the most likely one
-            assert np.all(best[f"{column}_mean"] <= likely[f"{column}_mean"] + 1e-9)
+        check_rmse_tables(tmp_path, stem, labels)
     assert "trained on" in (tmp_path / "transfer.md").read_text()
     # each trained run is a teacher-free student with its own parametrisation
-    configs = {
-        path.parent.parent.name: yaml.safe_load(path.read_text())
-        for path in (tmp_path / "runs").glob("*/*/config.yaml")
-    }
+    configs = run_configs(tmp_path)
     assert configs["student-none-paper"]["model"]["overrides"]["prior"] == "none"
     assert configs["student-none-velocity"]["model"]["overrides"]["residual"] == "velocity"
     assert all(c["distill"]["modulation"] == "none" for c in configs.values())

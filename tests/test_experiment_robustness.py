@@ -5,20 +5,12 @@ from __future__ import annotations
 from itertools import pairwise
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
 import pytest
-import yaml
 
 from _training_cache import make_cache
+from _variant_tables import check_rmse_tables, read_table, run_configs
 from hltp.cli.main import main
 from hltp.experiments.specs import ROBUSTNESS, ROBUSTNESS_NOISE, VARIANTS
-
-HORIZONS = ["1 s", "2 s", "3 s", "4 s", "5 s", "AVG"]
-
-
-def read_table(path: Path) -> pd.DataFrame:
-    return pd.read_csv(path, comment="#")
 
 
 def test_each_student_adds_one_change_to_the_one_before() -> None:
@@ -47,16 +39,9 @@ def test_robustness_quick_with_transfer(tmp_path: Path) -> None:
     assert main([*args, "--transfer-data", str(elsewhere)]) == 0
     labels = [VARIANTS[n].label for n in ROBUSTNESS]
     for stem in ("robustness", "robustness_transfer"):
-        likely, best = read_table(out / f"{stem}.csv"), read_table(out / f"{stem}_2.csv")
-        assert likely["model"].tolist() == labels == best["model"].tolist()
-        for column in HORIZONS:
-            assert np.all(likely[f"{column}_mean"] > 0)
-            assert np.all(best[f"{column}_mean"] <= likely[f"{column}_mean"] + 1e-9)
+        check_rmse_tables(out, stem, labels)
     assert "trained on" in (out / "robustness_transfer.md").read_text()
-    configs = {
-        path.parent.parent.name: yaml.safe_load(path.read_text())
-        for path in (out / "runs").glob("*/*/config.yaml")
-    }
+    configs = run_configs(out)
     assert set(configs) == {n for n in ROBUSTNESS if VARIANTS[n].trainable}
     assert configs["student-none"]["model"]["overrides"].get("input_frame", "road") == "road"
     noisy = configs["student-none-moving-speed-noise"]
