@@ -31,7 +31,6 @@ from hltp.samples.cache import SampleCache
 from hltp.samples.dataset import SampleDataset
 from hltp.training.checkpoint import load_model
 
-STEP_S = 0.2
 CHUNK = 512
 
 
@@ -42,11 +41,12 @@ def quantiles(values: np.ndarray, qs: tuple[float, ...]) -> str:
 def input_statistics(cache_dir: str, split: str) -> None:
     ds = SampleDataset.from_cache(SampleCache.open(cache_dir), split)
     b = ds.batch(np.arange(len(ds)))
+    step_s = b.dt
     target = b.visual[:, 0].numpy()  # (B, T, 4)
     seen = b.step_mask[:, 0].numpy()
     pairs = seen[:, 1:] & seen[:, :-1]
     lateral_steps = np.abs(np.diff(target[..., 0], axis=1))[pairs]
-    step_speed = np.diff(target[..., 1], axis=1) / STEP_S
+    step_speed = np.diff(target[..., 1], axis=1) / step_s
     speed_gap = np.abs(step_speed - target[:, 1:, 2])[pairs]
     lon = np.bincount(b.lon_onehot.argmax(1).numpy(), minlength=3) / len(ds)
     print(f"{cache_dir} / {split}: {len(ds)} samples")
@@ -57,7 +57,8 @@ def input_statistics(cache_dir: str, split: str) -> None:
         f"({100 * (lateral_steps == 0).mean():.1f} % exactly 0)"
     )
     print(
-        f"  position step / 0.2 s - speed, 50/90/99 %: {quantiles(speed_gap, (0.5, 0.9, 0.99))} m/s"
+        f"  position step / {step_s:g} s - speed, 50/90/99 %: "
+        f"{quantiles(speed_gap, (0.5, 0.9, 0.99))} m/s"
     )
     accel = np.abs(target[..., 3][seen])
     print(f"  |acceleration|, 50/90/99 %: {quantiles(accel, (0.5, 0.9, 0.99))} m/s^2")
@@ -85,7 +86,7 @@ def run_model(
             out["lon"].append(prediction.lon_logits.argmax(1))
             out["lon_true"].append(batch.lon_onehot.argmax(1))
             speed_now = batch.visual[:, 0, -1, 2]
-            out["offset"].append(means[:, -1, 1] - speed_now * STEP_S * means.shape[1])
+            out["offset"].append(means[:, -1, 1] - speed_now * batch.dt * means.shape[1])
     return {k: torch.cat(v).numpy() for k, v in out.items()}
 
 
