@@ -1,9 +1,11 @@
 """Latency and throughput of the HLTP student, HLTP (s) and the teacher on the CPU.
 
 Prints, per model: batch-1 latency (median ms per scene) and batch-128 throughput
-(scenes/s), eager PyTorch (``torch.inference_mode``) and, for the students, the ONNX
-export run by ONNX Runtime (``hltp[onnx]``), on ``--threads`` threads (default 2, the
-setting of the released code's figures).
+(scenes/s), eager PyTorch (``torch.inference_mode``) and, for the students, the package
+compiled ahead of time by ``torch.export`` and AOTInductor (``hltp.models.compiled``; about a
+minute of C++ compilation per model, skipped with ``--no-aoti``) and the ONNX export run by
+ONNX Runtime (``hltp[onnx]``), on ``--threads`` threads (default 2, the setting of the
+released code's figures).
 
 Reference, the authors' released student on 2 CPU threads: 2.7 ms for one scene,
 290 ms for 128 scenes (441 scenes/s). Goals here: student batch 1 < 1.5 ms, batch 128
@@ -19,6 +21,7 @@ Usage::
 
     python benchmarks/bench_models.py [--threads 2] [--repeats 200] [--json out.json]
         [--models "student;student-s;teacher;student:decoder_chunk=1"] [--derived-baseline]
+        [--no-aoti] [--no-onnx]
 
 ``--derived-baseline`` adds "eager-nocache" rows: the same model, same run, with the
 tensors derived from the weights alone recomputed on every call (``hltp.models.derived``),
@@ -195,6 +198,11 @@ def parse_model(spec: str) -> tuple[str, dict]:
     return name, overrides
 
 
+def safe_name(label: str) -> str:
+    """A file name for a model spec such as ``student:decoder_chunk=1``."""
+    return label.replace(":", "_").replace(",", "_").replace("=", "-")
+
+
 def bench_model(spec: str, args: argparse.Namespace, workdir: Path) -> list[dict]:
     name, overrides = parse_model(spec)
     model = build_model(name, **overrides).eval()
@@ -224,10 +232,26 @@ def bench_model(spec: str, args: argparse.Namespace, workdir: Path) -> list[dict
             }
         if args.derived_baseline:
             rows.append(row(label, "eager-nocache", occupancy, b1_fresh, b128_fresh))
+        if name.startswith("student") and not args.no_aoti:
+            from hltp.models.compiled import compile_student, load_compiled
+
+            path = workdir / f"{safe_name(label)}.pt2"
+            if not path.exists():
+                compile_student(model, path, max_batch=128)
+            compiled = load_compiled(path)
+            b1 = timed(
+                functools.partial(compiled, one.visual, one.step_mask, one.vehicle_mask),
+                args.repeats,
+            )
+            b128 = timed(
+                functools.partial(compiled, many.visual, many.step_mask, many.vehicle_mask),
+                max(5, args.repeats // 10),
+            )
+            rows.append(row(label, "aoti", occupancy, b1, b128))
         if name.startswith("student") and not args.no_onnx:
             from hltp.models.export import export_onnx, onnx_session, run_onnx
 
-            path = workdir / f"{label.replace(':', '_').replace(',', '_').replace('=', '-')}.onnx"
+            path = workdir / f"{safe_name(label)}.onnx"
             if not path.exists():
                 export_onnx(model, path)
             session = onnx_session(path, threads=args.threads)
@@ -259,6 +283,11 @@ def main() -> None:
     )
     parser.add_argument(
         "--no-onnx", action="store_true", help="skip the exported (ONNX Runtime) runs"
+    )
+    parser.add_argument(
+        "--no-aoti",
+        action="store_true",
+        help="skip the ahead-of-time compiled (torch.export + AOTInductor) runs",
     )
     parser.add_argument(
         "--derived-baseline",

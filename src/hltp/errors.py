@@ -54,6 +54,11 @@ class CheckpointError(HltpError):
     """A checkpoint that cannot be loaded safely (corrupt, other model version, wrong kind)."""
 
 
+class ExportError(HltpError):
+    """A model that cannot be exported or compiled here (a failed trace or export, or no
+    working C++ toolchain for an ahead-of-time compilation)."""
+
+
 class ModelOutputError(HltpError):
     """A model whose output does not fit the data it was given or the output contract
     (wrong shape, another future length): a mismatch of model and data, not of options."""

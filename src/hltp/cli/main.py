@@ -36,6 +36,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "train",
     "evaluate",
     "predict",
+    "export",
     "plot",
     "demo",
     "experiment",
