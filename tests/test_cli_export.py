@@ -49,8 +49,8 @@ def test_aoti_is_the_default_and_passes_the_batch_limit(checkpoints, tmp_path, m
 
     calls = []
 
-    def fake_compile(student, path, *, max_batch):
-        calls.append((type(student).__name__, Path(path), max_batch, student.training))
+    def fake_compile(student, path, *, max_batch, max_slots):
+        calls.append((type(student).__name__, Path(path), max_batch, max_slots))
         Path(path).write_bytes(b"package")
         return Path(path)
 
@@ -58,10 +58,10 @@ def test_aoti_is_the_default_and_passes_the_batch_limit(checkpoints, tmp_path, m
     out = tmp_path / "student.pt2"
     args = ["export", "--checkpoint", str(checkpoints["student"]), "--out", str(out)]
     assert main(args) == 0
-    assert main([*args, "--max-batch", "256"]) == 0
+    assert main([*args, "--max-batch", "256", "--max-slots", "39"]) == 0
     assert calls == [
-        ("HLTPStudent", out, compiled.DEFAULT_MAX_BATCH, False),
-        ("HLTPStudent", out, 256, False),
+        ("HLTPStudent", out, compiled.DEFAULT_MAX_BATCH, compiled.DEFAULT_MAX_SLOTS),
+        ("HLTPStudent", out, 256, 39),
     ]
 
 
@@ -72,6 +72,8 @@ def test_aoti_is_the_default_and_passes_the_batch_limit(checkpoints, tmp_path, m
         ("student", ["--out", "s.onnx"], "the aoti format writes a .pt2 file"),
         ("student", ["--out", "s.pt2", "--format", "onnx"], "the onnx format writes a .onnx"),
         ("student", ["--out", "s.onnx", "--format", "onnx", "--max-batch", "8"], "--max-batch"),
+        ("student", ["--out", "s.pt2", "--max-batch", "0"], "--max-batch must be >= 1, got 0"),
+        ("student", ["--out", "s.pt2", "--max-slots", "-1"], "--max-slots must be >= 1, got -1"),
         ("missing", ["--out", "s.pt2"], "missing.safetensors"),
     ],
 )

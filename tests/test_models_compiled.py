@@ -12,17 +12,15 @@ import torch
 from _scenes import make_scenes
 from hltp.errors import CheckpointError, ConfigError, ExportError
 from hltp.models import build_model
-from hltp.models.compiled import compile_student, load_compiled
-
-pytestmark = pytest.mark.skipif(
-    shutil.which("g++") is None and shutil.which("clang++") is None,
-    reason="AOTInductor needs a C++ compiler (g++ or clang++) on PATH",
-)
+from hltp.models import compiled as compiled_module
+from hltp.models.compiled import compile_student, cpp_compiler, load_compiled
 
 
 @pytest.fixture(scope="module")
 def compiled(tmp_path_factory):
-    # one compilation (about a minute on 2 cores) serves every test of the module
+    # one compilation (one to two minutes on 2 cores) serves every test that needs a package
+    if shutil.which(cpp_compiler()) is None:
+        pytest.skip(f"AOTInductor needs a C++ compiler; '{cpp_compiler()}' is not on PATH")
     model = build_model("student", seed=3).eval()
     path = compile_student(model, tmp_path_factory.mktemp("aoti") / "student.pt2", max_batch=128)
     return model, path, load_compiled(path)
@@ -90,6 +88,7 @@ def test_the_package_keeps_its_metadata(compiled):
         ("step_mask", "step_mask must be"),
         ("vehicle_mask", "vehicle_mask must be"),
         ("too_many_scenes", "takes 1..128 scenes of 1..64 slots; got 129 scenes"),
+        ("device", "runs on the CPU; got inputs on cpu, meta"),
     ],
 )
 def test_inputs_that_do_not_fit_are_config_errors(compiled, change, message):
@@ -104,6 +103,8 @@ def test_inputs_that_do_not_fit_are_config_errors(compiled, change, message):
         step_mask = step_mask[:, :2]
     elif change == "vehicle_mask":
         vehicle_mask = vehicle_mask[:, :2]
+    elif change == "device":
+        visual = visual.to("meta")
     with pytest.raises(ConfigError, match=message):
         student(visual, step_mask, vehicle_mask)
 
@@ -133,8 +134,20 @@ def test_a_failed_compilation_is_an_export_error_and_writes_nothing(tmp_path, mo
 
     monkeypatch.setattr(torch.export, "export", lambda *_args, **_kwargs: object())
     monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", no_compiler)
+    monkeypatch.setattr(compiled_module.shutil, "which", lambda name: f"/usr/bin/{name}")
     model = build_model("student").train()
-    with pytest.raises(ExportError, match=r"failed \(CppCompileError: g\+\+: command not found\)"):
+    with pytest.raises(ExportError, match=r"failed: CppCompileError: g\+\+: command not found$"):
         compile_student(model, tmp_path / "s.pt2")
     assert not list(tmp_path.iterdir())
     assert model.training
+
+
+def test_no_compiler_is_an_export_error_before_any_work(tmp_path, monkeypatch):
+    def must_not_run(*_args, **_kwargs):
+        raise AssertionError("exported although no compiler is there")
+
+    monkeypatch.setenv("CXX", "no-such-compiler++")
+    monkeypatch.setattr(torch.export, "export", must_not_run)
+    with pytest.raises(ExportError, match=r"'no-such-compiler\+\+' is not on PATH"):
+        compile_student(build_model("student"), tmp_path / "s.pt2")
+    assert not list(tmp_path.iterdir())

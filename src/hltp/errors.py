@@ -55,8 +55,8 @@ class CheckpointError(HltpError):
 
 
 class ExportError(HltpError):
-    """A model that cannot be exported or compiled here (a failed trace or export, or no
-    working C++ toolchain for an ahead-of-time compilation)."""
+    """A model that cannot be compiled ahead of time here: no C++ compiler, or a failed
+    ``torch.export`` or AOTInductor compilation (:mod:`hltp.models.compiled`)."""
 
 
 class ModelOutputError(HltpError):

@@ -43,6 +43,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="N",
         help="aoti: the most scenes per call the package takes (default 4096)",
     )
+    p.add_argument(
+        "--max-slots",
+        type=int,
+        default=None,
+        metavar="N",
+        help="aoti: the most vehicle slots per scene, target included (default 64; the "
+        "protocol's grid has 39)",
+    )
     p.set_defaults(func=run)
 
 
@@ -54,8 +62,13 @@ def run(args: argparse.Namespace) -> int:
     suffix = FORMATS[args.format]
     if out.suffix != suffix:
         raise ConfigError(f"--out {out}: the {args.format} format writes a {suffix} file")
-    if args.max_batch is not None and args.format != "aoti":
-        raise ConfigError("--max-batch is for --format aoti")
+    for flag in ("max_batch", "max_slots"):
+        value = getattr(args, flag)
+        option = "--" + flag.replace("_", "-")
+        if value is not None and args.format != "aoti":
+            raise ConfigError(f"{option} is for --format aoti")
+        if value is not None and value < 1:
+            raise ConfigError(f"{option} must be >= 1, got {value}")
     loaded = load_model(args.checkpoint)
     if not isinstance(loaded.model, HLTPStudent):
         raise ConfigError(
@@ -63,10 +76,14 @@ def run(args: argparse.Namespace) -> int:
         )
     start = time.perf_counter()
     if args.format == "aoti":
-        from hltp.models.compiled import DEFAULT_MAX_BATCH, compile_student
+        from hltp.models import compiled
 
-        max_batch = DEFAULT_MAX_BATCH if args.max_batch is None else args.max_batch
-        compile_student(loaded.model, out, max_batch=max_batch)
+        compiled.compile_student(
+            loaded.model,
+            out,
+            max_batch=args.max_batch or compiled.DEFAULT_MAX_BATCH,
+            max_slots=args.max_slots or compiled.DEFAULT_MAX_SLOTS,
+        )
     else:
         from hltp.models.export import export_onnx
 

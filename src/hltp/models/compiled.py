@@ -2,28 +2,35 @@
 
 :func:`compile_student` exports :class:`~hltp.models.export.StudentInference` with
 ``torch.export`` (dynamic B scenes and S slots; the history fixed at the student's T steps)
-and compiles it with AOTInductor into a ``.pt2`` package: generated C++ with the weights, run
-without the Python of the modules and with its elementwise operations fused. The tensors that
-depend on the weights alone (the SWA gate, the folded key and value maps, the decoder's
-mixing weights; :mod:`hltp.models.derived`) are folded into constants.
-:func:`load_compiled` reads a package back as a :class:`CompiledStudent`, which takes
+and compiles it with AOTInductor into a ``.pt2`` package: generated C++ with the weights
+inside, run without the Python of the modules and with its elementwise operations fused. The
+tensors that depend on the weights alone (the SWA gate, the folded key and value maps, the
+decoder's mixing weights; :mod:`hltp.models.derived`) are computed in the graph on every call,
+as under any export: Inductor's ``freezing``, which would fold them, fails on the embedding's
+data-dependent gather of the present vehicles, and runtime constant folding measured no gain.
+Its parallel loops take the thread count of the process that runs it
+(``cpp.dynamic_threads``), not the compiling machine's. :func:`load_compiled` reads a package back as a
+:class:`CompiledStudent`, which takes
 
 * ``visual`` (B, S, T', 4) float32, S of every slot (T' >= T; the last T steps are read),
-* ``step_mask`` (B, S, T') bool, ``vehicle_mask`` (B, S) bool,
+* ``step_mask`` (B, S, T') bool, ``vehicle_mask`` (B, S) bool, all on the CPU,
 
 and returns ``{"trajectories": (B, M, F, 5), "mode_log_probs": (B, M)[, "lat_logits",
 "lon_logits": (B, 3)]}``, the eager student's outputs up to float rounding. It checks the
 shapes first: the compiled graph keeps no Python check of its own.
 
-Compiling needs a C++ compiler (g++ or clang) and takes about a minute on 2 cores; running a
-package needs only PyTorch (or libtorch's ``AOTIModelPackageLoader`` in C++). The package
-is built for the CPU it is compiled on: compile on the machine that runs it. Writing is
-atomic (:func:`hltp.io.atomic_path`).
+Compiling needs a C++ compiler (``$CXX``, else g++; clang++ on macOS) and takes one to two
+minutes on 2 cores; running a package needs only PyTorch (or libtorch's
+``AOTIModelPackageLoader`` in C++). The package is built for the CPU it is compiled on:
+compile on the machine that runs it. Writing is atomic (:func:`hltp.io.atomic_path`).
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,6 +81,11 @@ class CompiledStudent:
             ConfigError: shapes that do not fit the student or the package's limits.
         """
         check_student_inputs(visual, step_mask, vehicle_mask, self.history_steps)
+        devices = {t.device.type for t in (visual, step_mask, vehicle_mask)}
+        if devices != {"cpu"}:
+            raise ConfigError(
+                f"the compiled student runs on the CPU; got inputs on {', '.join(sorted(devices))}"
+            )
         batch, slots = visual.shape[:2]
         if not 1 <= batch <= self.max_batch or not 1 <= slots <= self.max_slots:
             raise ConfigError(
@@ -125,6 +137,17 @@ def check_student_inputs(
         )
 
 
+def cpp_compiler() -> str:
+    """The C++ compiler AOTInductor will call: ``$CXX``, else ``g++`` (``clang++`` on macOS)."""
+    return os.environ.get("CXX") or ("clang++" if sys.platform == "darwin" else "g++")
+
+
+def first_line(exc: BaseException) -> str:
+    """The first non-empty line of ``exc``'s message (torch's errors run to many lines)."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return lines[0] if lines else type(exc).__name__
+
+
 def compile_student(
     student: HLTPStudent,
     path: str | Path,
@@ -148,7 +171,8 @@ def compile_student(
 
     Raises:
         ConfigError: not a student, a path without ``.pt2`` or limits below 1.
-        ExportError: the export or the C++ compilation failed (for example, no compiler).
+        ExportError: no C++ compiler on PATH (checked before any work), or the export or
+            the compilation failed.
     """
     path = Path(path)
     if path.suffix != ".pt2":
@@ -156,6 +180,12 @@ def compile_student(
     if max_batch < 1 or max_slots < 1:
         raise ConfigError(f"max_batch and max_slots must be >= 1, got {max_batch}, {max_slots}")
     wrapper = StudentInference(student)
+    compiler = cpp_compiler()
+    if shutil.which(compiler) is None:
+        raise ExportError(
+            f"compiling the student needs a C++ compiler: '{compiler}' is not on PATH "
+            "(install g++ or clang++, or set CXX)"
+        )
     meta = {
         "history_steps": student.history_steps,
         "output_names": list(wrapper.output_names),
@@ -166,29 +196,34 @@ def compile_student(
     slots = torch.export.Dim("slots", min=1, max=max_slots)
     dynamic = {"visual": {0: batch, 1: slots}, "step_mask": {0: batch, 1: slots}}
     dynamic["vehicle_mask"] = {0: batch, 1: slots}
+    configs = {
+        "cpp.dynamic_threads": True,
+        "aot_inductor.metadata": {META_KEY: json.dumps(meta)},
+    }
     was_training = student.training
     student.eval()
     try:
         with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            # torch.export and Inductor warn about their own internals (deprecations, the
+            # tracer's notes); hltp's warnings are not raised in here
+            warnings.filterwarnings("ignore", module=r"torch(\.|$)")
             try:
                 program = torch.export.export(
                     wrapper.eval(), example_inputs(student), dynamic_shapes=dynamic
                 )
             except Exception as exc:  # torch.export raises many error types
-                raise ExportError(f"torch.export of the student failed: {exc}") from exc
+                raise ExportError(f"torch.export of the student failed: {first_line(exc)}") from exc
             with atomic_path(path, suffix=".pt2") as tmp:
                 try:
                     torch._inductor.aoti_compile_and_package(
-                        program,
-                        package_path=str(tmp),
-                        inductor_configs={"aot_inductor.metadata": {META_KEY: json.dumps(meta)}},
+                        program, package_path=str(tmp), inductor_configs=configs
                     )
+                except OSError:
+                    raise  # a full disk or a missing folder: the CLI names the path
                 except Exception as exc:  # the C++ toolchain's errors come in many types
-                    first = str(exc).strip().splitlines()[0] if str(exc).strip() else repr(exc)
                     raise ExportError(
-                        f"compiling the student with AOTInductor failed ({first}); it needs a "
-                        "C++ compiler (g++ or clang) on PATH"
+                        f"compiling the student with AOTInductor ({compiler}) failed: "
+                        f"{first_line(exc)}"
                     ) from exc
     finally:
         student.train(was_training)
@@ -208,7 +243,9 @@ def load_compiled(path: str | Path) -> CompiledStudent:
     try:
         runner = torch._inductor.aoti_load_package(str(path))
     except Exception as exc:  # zip, loader and runtime errors
-        raise CheckpointError(f"{path}: cannot load as an AOTInductor package: {exc}") from None
+        raise CheckpointError(
+            f"{path}: cannot load as an AOTInductor package: {first_line(exc)}"
+        ) from None
     try:
         meta = json.loads(runner.get_metadata()[META_KEY])
         return CompiledStudent(
