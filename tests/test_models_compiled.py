@@ -4,16 +4,28 @@ file with its metadata, and refuses what it cannot run with a clear error."""
 
 from __future__ import annotations
 
+import json
 import shutil
 
+import numpy as np
 import pytest
 import torch
 
 from _scenes import make_scenes
+from hltp.cli.main import main
 from hltp.errors import CheckpointError, ConfigError, ExportError
+from hltp.inference import Predictor
 from hltp.models import build_model
 from hltp.models import compiled as compiled_module
-from hltp.models.compiled import compile_student, cpp_compiler, load_compiled
+from hltp.models.compiled import (
+    compile_student,
+    cpp_compiler,
+    load_compiled,
+    weights_fingerprint,
+)
+from hltp.tracks.schema import RecordingMeta, Tracks, make_table
+from hltp.tracks.store import write_tracks
+from hltp.training.checkpoint import save_checkpoint
 
 
 @pytest.fixture(scope="module")
@@ -151,3 +163,111 @@ def test_no_compiler_is_an_export_error_before_any_work(tmp_path, monkeypatch):
     with pytest.raises(ExportError, match=r"'no-such-compiler\+\+' is not on PATH"):
         compile_student(build_model("student"), tmp_path / "s.pt2")
     assert not list(tmp_path.iterdir())
+
+
+def _scene_tracks() -> Tracks:
+    """Four vehicles on three lanes, 3 s at 10 Hz, each at its own speed and a slow drift."""
+    columns: dict[str, list[float]] = {
+        name: []
+        for name in (
+            "recording_id",
+            "vehicle_id",
+            "frame",
+            "time",
+            "x",
+            "y",
+            "speed",
+            "acceleration",
+            "lane",
+        )
+    }
+    for vid, (lane, y0, speed) in {
+        1: (2, 0.0, 14.0),
+        2: (1, 12.0, 11.0),
+        3: (3, -9.0, 16.5),
+        4: (2, 25.0, 12.5),
+    }.items():
+        for frame in range(30):
+            t = frame / 10.0
+            for name, value in (
+                ("recording_id", "scene"),
+                ("vehicle_id", vid),
+                ("frame", frame),
+                ("time", t),
+                ("x", (lane - 0.5) * 3.7 + 0.02 * vid * t),
+                ("y", y0 + speed * t + 0.1 * t * t),
+                ("speed", speed + 0.2 * t),
+                ("acceleration", 0.2),
+                ("lane", lane),
+            ):
+                columns[name].append(value)
+    table = make_table({name: np.asarray(values) for name, values in columns.items()})
+    meta = RecordingMeta(
+        recording_id="scene", source="test", frame_rate=10.0, lane_count=3, lane_width=3.7
+    )
+    return Tracks(table, {"scene": meta})
+
+
+@pytest.fixture(scope="module")
+def checkpoint(compiled, tmp_path_factory):
+    model, _path, _student = compiled
+    path = tmp_path_factory.mktemp("ckpt") / "student.safetensors"
+    return save_checkpoint(path, model, kind="student", config={}, history_steps=8)
+
+
+@pytest.mark.slow
+def test_the_predictor_gives_the_eager_predictions_with_the_package(compiled, checkpoint):
+    _model, path, _student = compiled
+    eager = Predictor.load(checkpoint).predict(_scene_tracks())
+    fast = Predictor.load(checkpoint, compiled=path).predict(_scene_tracks())
+    assert [v.vehicle_id for v in fast] == [v.vehicle_id for v in eager] == [1, 2, 3, 4]
+    for a, b in zip(eager, fast, strict=True):
+        np.testing.assert_allclose(b.means, a.means, atol=1e-4)
+        np.testing.assert_allclose(b.probabilities, a.probabilities, atol=1e-6)
+        np.testing.assert_allclose(b.sigmas, a.sigmas, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_a_package_of_other_weights_is_refused(compiled, tmp_path):
+    _model, path, _student = compiled
+    other = save_checkpoint(
+        tmp_path / "other.safetensors",
+        build_model("student", seed=4),
+        kind="student",
+        config={},
+        history_steps=8,
+    )
+    with pytest.raises(CheckpointError, match="compiled from other weights than"):
+        Predictor.load(other, compiled=path)
+
+
+@pytest.mark.slow
+def test_cli_predict_with_the_package_writes_the_same_json(compiled, checkpoint, tmp_path):
+    _model, path, _student = compiled
+    tracks = write_tracks(_scene_tracks(), tmp_path / "scene.parquet")
+    outs = []
+    for extra in ([], ["--compiled", str(path)]):
+        out = tmp_path / f"pred{len(extra)}.json"
+        args = ["predict", "--checkpoint", str(checkpoint), "--tracks", str(tracks)]
+        assert main([*args, "--out", str(out), *extra]) == 0
+        outs.append(json.loads(out.read_text()))
+    eager, fast = outs
+    assert [v["vehicle_id"] for v in fast["vehicles"]] == [1, 2, 3, 4]
+    for a, b in zip(eager["vehicles"], fast["vehicles"], strict=True):
+        assert b["most_likely_mode"] == a["most_likely_mode"]
+        for key in ("x_m", "y_m", "sigma_x_m", "probability"):
+            np.testing.assert_allclose(
+                np.asarray([m[key] for m in b["modes"]]),
+                np.asarray([m[key] for m in a["modes"]]),
+                atol=1e-4,
+            )
+
+
+def test_the_weights_fingerprint_follows_the_weights_only():
+    a, b = build_model("student", seed=1), build_model("student", seed=1)
+    assert weights_fingerprint(a) == weights_fingerprint(b)
+    assert len(weights_fingerprint(a)) == 64
+    with torch.no_grad():
+        b.decoder.output.bias[0] += 1e-6
+    assert weights_fingerprint(a) != weights_fingerprint(b)
+    assert weights_fingerprint(a) != weights_fingerprint(build_model("student", seed=2))

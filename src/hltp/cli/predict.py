@@ -6,12 +6,16 @@ import argparse
 import contextlib
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pandas as pd
 
 from hltp.cli.output_checks import check_output_file
 from hltp.errors import ConfigError, InputError
 from hltp.tracks.schema import Tracks
+
+if TYPE_CHECKING:
+    from hltp.inference.predictor import Predictor
 
 
 def _ids(text: str) -> list[int]:
@@ -77,6 +81,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="where to write the predictions ('-' for stdout with --stream)",
     )
     p.add_argument("--device", default="cpu", help="cpu (default), cuda, ...")
+    p.add_argument(
+        "--compiled",
+        metavar="PKG.pt2",
+        help="predict with this AOTInductor package of the checkpoint's student (hltp export), "
+        "on the CPU, instead of the eager model",
+    )
     p.set_defaults(func=run)
 
 
@@ -105,10 +115,20 @@ def read_scene_tracks(path: str | Path, frame_rate: float | None = None) -> Trac
     return tracks
 
 
-def run_stream(args: argparse.Namespace) -> int:
-    """``--stream``: one JSON line per tracker frame, to a file (atomically) or stdout."""
+def load_predictor(args: argparse.Namespace) -> Predictor:
+    """The predictor of ``--checkpoint`` (and ``--compiled``) on ``--device``."""
     from hltp.cli.evaluate import resolve_device
     from hltp.inference.predictor import Predictor
+
+    if args.compiled is not None and args.device != "cpu":
+        raise ConfigError("--compiled runs on the CPU; leave out --device")
+    return Predictor.load(
+        args.checkpoint, device=resolve_device(args.device), compiled=args.compiled
+    )
+
+
+def run_stream(args: argparse.Namespace) -> int:
+    """``--stream``: one JSON line per tracker frame, to a file (atomically) or stdout."""
     from hltp.inference.stream import StreamPredictor
     from hltp.inference.stream_input import read_frames, run_stream
     from hltp.io import atomic_path
@@ -124,7 +144,7 @@ def run_stream(args: argparse.Namespace) -> int:
             raise ConfigError(
                 f"--lane-boundaries: expected numbers, got {args.lane_boundaries!r}"
             ) from None
-    predictor = Predictor.load(args.checkpoint, device=resolve_device(args.device))
+    predictor = load_predictor(args)
     stream = StreamPredictor(
         predictor, frame_rate=args.frame_rate or 10.0, lane_boundaries=boundaries
     )
@@ -149,8 +169,6 @@ def run_stream(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Predict and write the JSON; report the vehicles left out on stderr."""
-    from hltp.cli.evaluate import resolve_device
-    from hltp.inference.predictor import Predictor
 
     if args.stream is not None:
         return run_stream(args)
@@ -158,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("give --tracks FILE (or --stream FRAMES)")
     check_output_file(args.out, inputs=[args.tracks, args.checkpoint])
     tracks = read_scene_tracks(args.tracks, args.frame_rate)
-    predictor = Predictor.load(args.checkpoint, device=resolve_device(args.device))
+    predictor = load_predictor(args)
     result = predictor.predict(
         tracks, at_frame=args.at, vehicle_ids=args.vehicles, recording_id=args.recording
     )

@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 from hltp import __version__
-from hltp.errors import ConfigError, InputError
+from hltp.errors import CheckpointError, ConfigError, InputError
 from hltp.io import write_json
 from hltp.models.output import Prediction
 from hltp.samples.protocol import ProtocolConfig
@@ -318,18 +318,48 @@ class Predictor:
         self.gap_policy = gap_policy
 
     @classmethod
-    def load(cls, checkpoint: str | Path, *, device: str | torch.device = "cpu") -> Predictor:
+    def load(
+        cls,
+        checkpoint: str | Path,
+        *,
+        device: str | torch.device = "cpu",
+        compiled: str | Path | None = None,
+    ) -> Predictor:
         """Load a checkpoint (or a run directory's best) safely; see
         :func:`hltp.training.checkpoint.load_model`.
 
+        Args:
+            checkpoint: the checkpoint (its history view and protocol, and the weights).
+            device: where the eager model runs.
+            compiled: an AOTInductor package of the same student
+                (:func:`hltp.models.compiled.compile_student`, ``hltp export``) to predict
+                with instead of the eager model, on the CPU; its weights must be the
+                checkpoint's.
+
         Raises:
-            CheckpointError: missing, corrupt, or another model version.
+            CheckpointError: missing, corrupt, or another model version; a package whose
+                weights are not the checkpoint's.
         """
         from hltp.training.checkpoint import load_model
 
         loaded = load_model(checkpoint, device=device)
+        model = loaded.model
+        if compiled is not None:
+            from hltp.models.compiled import (
+                CompiledStudentModel,
+                load_compiled,
+                weights_fingerprint,
+            )
+
+            package = load_compiled(compiled)
+            if package.weights_sha256 != weights_fingerprint(loaded.model):
+                raise CheckpointError(
+                    f"{compiled}: compiled from other weights than {loaded.path or checkpoint}; "
+                    "export this checkpoint again (hltp export)"
+                )
+            model = CompiledStudentModel(package)
         return cls(
-            loaded.model,
+            model,
             kind=loaded.kind,
             view=view_for_model(loaded.history_steps, loaded.meta),
             protocol=protocol_for_model(loaded.meta),

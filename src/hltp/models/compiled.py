@@ -27,6 +27,7 @@ compile on the machine that runs it. Writing is atomic (:func:`hltp.io.atomic_pa
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -37,11 +38,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch import nn
 
 from hltp.errors import CheckpointError, ConfigError, ExportError
 from hltp.io import atomic_path
 from hltp.models.export import StudentInference, example_inputs
+from hltp.models.output import Prediction
 from hltp.models.student import HLTPStudent
+from hltp.samples.batch import SceneBatch
 
 META_KEY = "hltp.student"
 """The key of the package metadata (``aot_inductor.metadata``) that holds what
@@ -61,6 +65,7 @@ class CompiledStudent:
         output_names: the names of the outputs, in order.
         max_batch: the most scenes per call the package accepts.
         max_slots: the most vehicle slots per scene (target included) it accepts.
+        weights_sha256: :func:`weights_fingerprint` of the student it was compiled from.
 
     ``compiled(visual (B, S, T', 4), step_mask (B, S, T'), vehicle_mask (B, S)) ->
     {name: tensor}`` (see the module docstring).
@@ -71,6 +76,7 @@ class CompiledStudent:
     output_names: tuple[str, ...]
     max_batch: int
     max_slots: int
+    weights_sha256: str
 
     def __call__(
         self, visual: torch.Tensor, step_mask: torch.Tensor, vehicle_mask: torch.Tensor
@@ -110,7 +116,39 @@ class CompiledStudent:
             "output_names": list(self.output_names),
             "max_batch": self.max_batch,
             "max_slots": self.max_slots,
+            "weights_sha256": self.weights_sha256,
         }
+
+
+class CompiledStudentModel(nn.Module):
+    """A :class:`CompiledStudent` behind the models' ``forward(SceneBatch) -> Prediction``,
+    for :class:`~hltp.inference.Predictor` and everything else that takes a model. It has no
+    parameters; batches are moved to the CPU."""
+
+    def __init__(self, compiled: CompiledStudent) -> None:
+        super().__init__()
+        self.compiled = compiled
+
+    @property
+    def history_steps(self) -> int:
+        return self.compiled.history_steps
+
+    def forward(self, batch: SceneBatch) -> Prediction:
+        out = self.compiled(batch.visual.cpu(), batch.step_mask.cpu(), batch.vehicle_mask.cpu())
+        return Prediction(
+            out["trajectories"], out["mode_log_probs"], out.get("lat_logits"), out.get("lon_logits")
+        )
+
+
+def weights_fingerprint(model: nn.Module) -> str:
+    """SHA-256 (hex) of ``model``'s state dict: every entry's name, dtype, shape and bytes, in
+    name order. Equal for the same weights, whatever device or file they came from."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(model.state_dict().items()):
+        value = tensor.detach().cpu().contiguous()
+        digest.update(f"{name}:{value.dtype}:{tuple(value.shape)};".encode())
+        digest.update(value.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
 
 
 def check_student_inputs(
@@ -191,6 +229,7 @@ def compile_student(
         "output_names": list(wrapper.output_names),
         "max_batch": int(max_batch),
         "max_slots": int(max_slots),
+        "weights_sha256": weights_fingerprint(student),
     }
     batch = torch.export.Dim("batch", min=1, max=max_batch)
     slots = torch.export.Dim("slots", min=1, max=max_slots)
@@ -254,6 +293,7 @@ def load_compiled(path: str | Path) -> CompiledStudent:
             tuple(str(name) for name in meta["output_names"]),
             int(meta["max_batch"]),
             int(meta["max_slots"]),
+            str(meta["weights_sha256"]),
         )
     except (KeyError, ValueError, TypeError):
         raise CheckpointError(
