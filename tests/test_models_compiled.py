@@ -167,41 +167,28 @@ def test_no_compiler_is_an_export_error_before_any_work(tmp_path, monkeypatch):
 
 def _scene_tracks() -> Tracks:
     """Four vehicles on three lanes, 3 s at 10 Hz, each at its own speed and a slow drift."""
-    columns: dict[str, list[float]] = {
-        name: []
-        for name in (
-            "recording_id",
-            "vehicle_id",
-            "frame",
-            "time",
-            "x",
-            "y",
-            "speed",
-            "acceleration",
-            "lane",
-        )
-    }
-    for vid, (lane, y0, speed) in {
-        1: (2, 0.0, 14.0),
-        2: (1, 12.0, 11.0),
-        3: (3, -9.0, 16.5),
-        4: (2, 25.0, 12.5),
-    }.items():
-        for frame in range(30):
-            t = frame / 10.0
-            for name, value in (
-                ("recording_id", "scene"),
-                ("vehicle_id", vid),
-                ("frame", frame),
-                ("time", t),
-                ("x", (lane - 0.5) * 3.7 + 0.02 * vid * t),
-                ("y", y0 + speed * t + 0.1 * t * t),
-                ("speed", speed + 0.2 * t),
-                ("acceleration", 0.2),
-                ("lane", lane),
-            ):
-                columns[name].append(value)
-    table = make_table({name: np.asarray(values) for name, values in columns.items()})
+    rows = [
+        {
+            "recording_id": "scene",
+            "vehicle_id": vid,
+            "frame": frame,
+            "time": frame / 10.0,
+            "x": (lane - 0.5) * 3.7 + 0.02 * vid * frame / 10.0,
+            "y": y0 + speed * frame / 10.0 + 0.1 * (frame / 10.0) ** 2,
+            "speed": speed + 0.2 * frame / 10.0,
+            "acceleration": 0.2,
+            "lane": lane,
+        }
+        for vid, (lane, y0, speed) in {
+            1: (2, 0.0, 14.0),
+            2: (1, 12.0, 11.0),
+            3: (3, -9.0, 16.5),
+            4: (2, 25.0, 12.5),
+        }.items()
+        for frame in range(30)
+    ]
+    columns = {name: np.asarray([row[name] for row in rows]) for name in rows[0]}
+    table = make_table(columns)
     meta = RecordingMeta(
         recording_id="scene", source="test", frame_rate=10.0, lane_count=3, lane_width=3.7
     )
