@@ -86,9 +86,10 @@ def test_the_package_keeps_its_metadata(compiled):
     model, path, student = compiled
     assert path.is_file() and not list(path.parent.glob(".student.pt2.*"))
     again = load_compiled(path)
-    assert again.meta() == student.meta()
     assert again.history_steps == model.history_steps == 8
     assert (again.max_batch, again.max_slots) == (128, 64)
+    assert again.output_names == ("trajectories", "mode_log_probs", "lat_logits", "lon_logits")
+    assert again.weights_sha256 == student.weights_sha256 == weights_fingerprint(model)
 
 
 @pytest.mark.slow

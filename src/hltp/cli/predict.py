@@ -169,7 +169,6 @@ def run_stream(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Predict and write the JSON; report the vehicles left out on stderr."""
-
     if args.stream is not None:
         return run_stream(args)
     if args.tracks is None:

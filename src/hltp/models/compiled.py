@@ -109,16 +109,6 @@ class CompiledStudent:
             out = self.runner(*inputs)
         return dict(zip(self.output_names, out, strict=True))
 
-    def meta(self) -> dict[str, Any]:
-        """What the package stores beside the graph (its metadata ``hltp.student``)."""
-        return {
-            "history_steps": self.history_steps,
-            "output_names": list(self.output_names),
-            "max_batch": self.max_batch,
-            "max_slots": self.max_slots,
-            "weights_sha256": self.weights_sha256,
-        }
-
 
 class CompiledStudentModel(nn.Module):
     """A :class:`CompiledStudent` behind the models' ``forward(SceneBatch) -> Prediction``,
@@ -233,8 +223,7 @@ def compile_student(
     }
     batch = torch.export.Dim("batch", min=1, max=max_batch)
     slots = torch.export.Dim("slots", min=1, max=max_slots)
-    dynamic = {"visual": {0: batch, 1: slots}, "step_mask": {0: batch, 1: slots}}
-    dynamic["vehicle_mask"] = {0: batch, 1: slots}
+    dynamic = {name: {0: batch, 1: slots} for name in ("visual", "step_mask", "vehicle_mask")}
     configs = {
         "cpp.dynamic_threads": True,
         "aot_inductor.metadata": {META_KEY: json.dumps(meta)},
