@@ -31,8 +31,13 @@ The physical anchor, for the students: their inference FLOPs per scene (counted 
 ``torch.utils.flop_counter`` on the batch of 128, recurrent layers included) and what this
 CPU's ``torch.mm`` reaches at their dominant shapes (the value map over every slot and step,
 one step of the per-vehicle GRU). Their ratio is the most scenes/s the model's arithmetic
-allows at that rate; the achieved share is the eager throughput against it. A goal above
-the cap needs fewer FLOPs or faster arithmetic, not less overhead.
+allows at that rate; the achieved share is the eager throughput against it. The products
+are not all of the arithmetic: every (slot, step) also costs the GRU's gates (two sigmoids
+and a tanh per hidden unit), an ELU per state and a tanh per value. Their count per scene
+(``TranscendentalCounter``) at this CPU's measured rate for each function is added to the
+products' time for the tighter cap ("cap with them"), and at the cheapest function's rate for
+the cap that no rewriting of the same functions can pass ("at cheapest"). A goal above the
+cap needs fewer operations or faster arithmetic, not less overhead.
 """
 
 from __future__ import annotations
@@ -43,10 +48,12 @@ import os
 import statistics
 import tempfile
 import time
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from hltp.models import build_model
 from hltp.models.derived import derived_cache_disabled
@@ -176,6 +183,100 @@ def matmul_limit(shapes: list[tuple[int, int, int]], seconds: float = 0.5) -> fl
     return best
 
 
+#: ATen element-wise functions that evaluate one transcendental function per output element
+#: (the softmaxes: one exponential each), by the name of the function they evaluate.
+TRANSCENDENTAL = {
+    "tanh": "tanh",
+    "sigmoid": "sigmoid",
+    "exp": "exp",
+    "expm1": "expm1",
+    "elu": "elu",
+    "softplus": "softplus",
+    "log": "log",
+    "log1p": "log1p",
+    "_softmax": "exp",
+    "_log_softmax": "exp",
+}
+
+
+class TranscendentalCounter(TorchDispatchMode):
+    """Counts the output elements of the :data:`TRANSCENDENTAL` functions of everything run
+    under it, composite operators (``aten::gru``) decomposed into the ops they call, as
+    ``torch.utils.flop_counter`` does for the matrix products. ``elements[name]``: count."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.elements: Counter[str] = Counter()
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # type: ignore[no-untyped-def]
+        kwargs = kwargs or {}
+        with self:
+            decomposed = func.decompose(*args, **kwargs)
+        if decomposed is not NotImplemented:
+            return decomposed
+        out = func(*args, **kwargs)
+        name = TRANSCENDENTAL.get(func.overloadpacket.__name__.rstrip("_"))  # tanh_ -> tanh
+        if name is not None and isinstance(out, torch.Tensor):
+            self.elements[name] += out.numel()
+        return out
+
+
+def transcendental_elements_per_scene(
+    model: torch.nn.Module, batch: SceneBatch
+) -> dict[str, float]:
+    """Transcendental evaluations per scene of ``model``'s forward on ``batch``, by function
+    (:class:`TranscendentalCounter`): the element-wise work no matrix-product rate covers."""
+    counter = TranscendentalCounter()
+    with torch.inference_mode(), counter:
+        model(batch)
+    return {name: count / len(batch.visual) for name, count in sorted(counter.elements.items())}
+
+
+def elementwise_seconds(
+    names: list[str], elements: int = 1 << 20, seconds: float = 0.2
+) -> dict[str, float]:
+    """Best seconds per element of each function in ``names`` (keys of the values of
+    :data:`TRANSCENDENTAL`), on ``elements`` float32 values, each run for ``seconds``."""
+    x = torch.randn(elements)
+    out = torch.empty_like(x)
+    functions: dict[str, Callable[[], object]] = {
+        "tanh": lambda: torch.tanh(x, out=out),
+        "sigmoid": lambda: torch.sigmoid(x, out=out),
+        "exp": lambda: torch.exp(x, out=out),
+        "expm1": lambda: torch.expm1(x, out=out),
+        "elu": lambda: torch._C._nn.elu(x, out=out),
+        "softplus": lambda: torch._C._nn.softplus(x, out=out),
+        "log": lambda: torch.log(x.abs(), out=out),
+        "log1p": lambda: torch.log1p(x.abs(), out=out),
+    }
+    rates = {}
+    for name in names:
+        fn = functions[name]
+        for _ in range(3):
+            fn()
+        best = float("inf")
+        start = time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            t0 = time.perf_counter()
+            fn()
+            best = min(best, time.perf_counter() - t0)
+        rates[name] = best / elements
+    return rates
+
+
+def arithmetic_floor(
+    flops: float, matmul_rate: float, elements: dict[str, float], per_element_s: dict[str, float]
+) -> tuple[float, float]:
+    """Seconds per scene below which the model cannot run on this CPU: its products at the
+    measured matmul rate plus its transcendental evaluations (``elements`` per scene) at
+    their measured rates (first value), or all at the cheapest measured rate (second; the
+    bound for any reformulation of the same functions, e.g. tanh from a sigmoid)."""
+    products = flops / matmul_rate
+    as_run = sum(count * per_element_s[name] for name, count in elements.items())
+    cheapest = min(per_element_s.values(), default=0.0) * sum(elements.values())
+    return products + as_run, products + cheapest
+
+
 def student_shapes(model: torch.nn.Module, batch: SceneBatch) -> list[tuple[int, int, int]]:
     """The student's dominant products on ``batch``: the value map over every (slot, step)
     and one step of the per-vehicle GRU over every slot."""
@@ -224,11 +325,18 @@ def bench_model(spec: str, args: argparse.Namespace, workdir: Path) -> list[dict
         if name.startswith("student"):
             flops = inference_flops_per_scene(model, many)
             limit = matmul_limit(student_shapes(model, many))
+            elements = transcendental_elements_per_scene(model, many)
+            floor_as_run, floor_cheapest = arithmetic_floor(
+                flops, limit, elements, elementwise_seconds(list(elements))
+            )
             rows[-1] |= {
                 "mflop_per_scene": flops / 1e6,
                 "matmul_gflops": limit / 1e9,
                 "cap_scenes_per_s": limit / flops,
                 "achieved_share": rows[-1]["scenes_per_s"] * flops / limit,
+                "transcendentals_per_scene": elements,
+                "floor_cap_scenes_per_s": 1.0 / floor_as_run,
+                "floor_cap_cheapest_scenes_per_s": 1.0 / floor_cheapest,
             }
         if args.derived_baseline:
             rows.append(row(label, "eager-nocache", occupancy, b1_fresh, b128_fresh))
@@ -328,17 +436,24 @@ def main() -> None:
     if anchored:
         print(
             f"\n{'model':<{width}} {'scenes':<8} {'MFLOP/scene':>11} {'mm GFLOP/s':>10} "
-            f"{'cap scenes/s':>12} {'eager share':>11}"
+            f"{'cap scenes/s':>12} {'eager share':>11} {'k transc./scene':>15} "
+            f"{'cap with them':>13} {'at cheapest':>11}"
         )
         for r in anchored:
             print(
                 f"{r['model']:<{width}} {r['scenes']:<8} {r['mflop_per_scene']:>11.1f} "
                 f"{r['matmul_gflops']:>10.1f} {r['cap_scenes_per_s']:>12.0f} "
-                f"{100 * r['achieved_share']:>10.0f}%"
+                f"{100 * r['achieved_share']:>10.0f}% "
+                f"{sum(r['transcendentals_per_scene'].values()) / 1e3:>15.1f} "
+                f"{r['floor_cap_scenes_per_s']:>13.0f} {r['floor_cap_cheapest_scenes_per_s']:>11.0f}"
             )
         print(
             "cap: the scenes/s the model's FLOPs allow at this CPU's torch.mm rate at its "
-            "dominant shapes (batch 128); share: the eager throughput against it"
+            "dominant shapes (batch 128); share: the eager throughput against it; "
+            "transc.: its tanh, sigmoid, exp and ELU evaluations (thousands per scene); cap "
+            "with them: the products at the mm rate plus those at this CPU's measured rate "
+            "for each function; at cheapest: all of them at the rate of the cheapest one (the "
+            "cap of any reformulation of the same functions)"
         )
     ref = RELEASED_STUDENT
     print(

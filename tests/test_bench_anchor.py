@@ -49,3 +49,46 @@ def test_inference_flops_per_scene_counts_the_linear_and_the_recurrent_products(
 def test_matmul_limit_is_a_positive_rate():
     rate = bench_models.matmul_limit([(64, 16, 32)], seconds=0.01)
     assert rate > 0.0
+
+
+class _GruEluSoftmax(nn.Module):
+    def __init__(self, inputs: int, hidden: int) -> None:
+        super().__init__()
+        self.gru = nn.GRU(inputs, hidden, batch_first=True)
+
+    def forward(self, scenes: _Scenes) -> torch.Tensor:
+        states = nn.functional.elu(self.gru(scenes.visual)[0])
+        return torch.softmax(states, dim=-1)
+
+
+@pytest.mark.parametrize(("scenes", "steps", "inputs", "hidden"), [(2, 7, 3, 5), (4, 1, 2, 8)])
+def test_transcendental_elements_per_scene_counts_the_gates_the_elu_and_the_softmax(
+    scenes, steps, inputs, hidden
+):
+    model = _GruEluSoftmax(inputs, hidden)
+    batch = _Scenes(torch.randn(scenes, steps, inputs))
+    states = steps * hidden  # per scene: one value per step and hidden unit
+    counted = bench_models.transcendental_elements_per_scene(model, batch)
+    # a GRU cell: sigmoid on the reset and update gates, tanh on the candidate state
+    assert counted == {
+        "sigmoid": pytest.approx(2 * states),
+        "tanh": pytest.approx(states),
+        "elu": pytest.approx(states),
+        "exp": pytest.approx(states),  # the softmax's exponentials
+    }
+
+
+def test_arithmetic_floor_adds_the_products_and_the_transcendentals():
+    flops, rate = 2.0e6, 1.0e9  # 2 ms of products
+    elements = {"tanh": 1000.0, "sigmoid": 3000.0}
+    per_element = {"tanh": 4e-9, "sigmoid": 1e-9}
+    as_run, cheapest = bench_models.arithmetic_floor(flops, rate, elements, per_element)
+    assert as_run == pytest.approx(2e-3 + 1000 * 4e-9 + 3000 * 1e-9)
+    assert cheapest == pytest.approx(2e-3 + 4000 * 1e-9)
+
+
+def test_elementwise_seconds_are_positive_for_every_counted_function():
+    names = sorted(set(bench_models.TRANSCENDENTAL.values()))
+    rates = bench_models.elementwise_seconds(names, elements=1024, seconds=0.005)
+    assert set(rates) == set(names)
+    assert all(r > 0.0 for r in rates.values())
