@@ -36,7 +36,8 @@ are not all of the arithmetic: every (slot, step) also costs the GRU's gates (tw
 and a tanh per hidden unit), an ELU per state and a tanh per value. Their count per scene
 (``TranscendentalCounter``) at this CPU's measured rate for each function is added to the
 products' time for the tighter cap ("cap with them"), and at the cheapest function's rate for
-the cap that no rewriting of the same functions can pass ("at cheapest"). A goal above the
+the cap of every one rewritten in terms of the cheapest, as ``common.tanh_`` rewrites the
+values' tanh as a sigmoid ("at cheapest"). A goal above the
 cap needs fewer operations or faster arithmetic, not less overhead.
 """
 
@@ -270,7 +271,7 @@ def arithmetic_floor(
     """Seconds per scene below which the model cannot run on this CPU: its products at the
     measured matmul rate plus its transcendental evaluations (``elements`` per scene) at
     their measured rates (first value), or all at the cheapest measured rate (second; the
-    bound for any reformulation of the same functions, e.g. tanh from a sigmoid)."""
+    bound if every function were rewritten in terms of the cheapest, e.g. tanh from a sigmoid)."""
     products = flops / matmul_rate
     as_run = sum(count * per_element_s[name] for name, count in elements.items())
     cheapest = min(per_element_s.values(), default=0.0) * sum(elements.values())
@@ -453,7 +454,7 @@ def main() -> None:
             "transc.: its tanh, sigmoid, exp and ELU evaluations (thousands per scene); cap "
             "with them: the products at the mm rate plus those at this CPU's measured rate "
             "for each function; at cheapest: all of them at the rate of the cheapest one (the "
-            "cap of any reformulation of the same functions)"
+            "cap with every one rewritten in terms of the cheapest)"
         )
     ref = RELEASED_STUDENT
     print(
