@@ -234,11 +234,13 @@ def transcendental_elements_per_scene(
 
 
 def elementwise_seconds(
-    names: list[str], elements: int = 1 << 20, seconds: float = 0.2
+    names: list[str], elements: int = 1 << 20, repeats: int = 30
 ) -> dict[str, float]:
     """Best seconds per element of each function in ``names`` (keys of the values of
-    :data:`TRANSCENDENTAL`), on ``elements`` float32 values, each run for ``seconds``."""
+    :data:`TRANSCENDENTAL`) over ``repeats`` calls (:func:`timed`) on ``elements`` float32
+    values (positive ones for the logarithms)."""
     x = torch.randn(elements)
+    positive = x.abs() + 1e-3
     out = torch.empty_like(x)
     functions: dict[str, Callable[[], object]] = {
         "tanh": lambda: torch.tanh(x, out=out),
@@ -247,22 +249,10 @@ def elementwise_seconds(
         "expm1": lambda: torch.expm1(x, out=out),
         "elu": lambda: torch._C._nn.elu(x, out=out),
         "softplus": lambda: torch._C._nn.softplus(x, out=out),
-        "log": lambda: torch.log(x.abs(), out=out),
-        "log1p": lambda: torch.log1p(x.abs(), out=out),
+        "log": lambda: torch.log(positive, out=out),
+        "log1p": lambda: torch.log1p(positive, out=out),
     }
-    rates = {}
-    for name in names:
-        fn = functions[name]
-        for _ in range(3):
-            fn()
-        best = float("inf")
-        start = time.perf_counter()
-        while time.perf_counter() - start < seconds:
-            t0 = time.perf_counter()
-            fn()
-            best = min(best, time.perf_counter() - t0)
-        rates[name] = best / elements
-    return rates
+    return {name: timed(functions[name], repeats, warmup=3)[1] / elements for name in names}
 
 
 def arithmetic_floor(

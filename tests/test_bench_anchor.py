@@ -89,6 +89,6 @@ def test_arithmetic_floor_adds_the_products_and_the_transcendentals():
 
 def test_elementwise_seconds_are_positive_for_every_counted_function():
     names = sorted(set(bench_models.TRANSCENDENTAL.values()))
-    rates = bench_models.elementwise_seconds(names, elements=1024, seconds=0.005)
+    rates = bench_models.elementwise_seconds(names, elements=1024, repeats=3)
     assert set(rates) == set(names)
     assert all(r > 0.0 for r in rates.values())
