@@ -213,6 +213,41 @@ def test_resume_after_a_crash_mid_epoch_gives_the_uninterrupted_numbers(
     np.testing.assert_array_equal(rows["train/loss"], train_rows(reference.run_dir)["train/loss"])
 
 
+def test_a_resumed_run_that_crashes_keeps_its_whole_log_for_the_next_resume(
+    teacher_run, cache: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A resume that crashes too must not lose the rows logged before the first resume."""
+    config = student_config(
+        cache, teacher_run.best, "model.overrides.dropout=0.2", "trainer.checkpoint_every_n_steps=2"
+    )
+    reference = train(config, tmp_path / "uninterrupted")
+    build = trainer_lib.build_trainer
+
+    def crashing_at(step: int):
+        def crashing(*args, **kwargs):
+            built = build(*args, **kwargs)
+            built.callbacks.append(_Crash(at_step=step))
+            return built
+
+        return crashing
+
+    run = tmp_path / "crashed"
+    monkeypatch.setattr(trainer_lib, "build_trainer", crashing_at(3))
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        train(config, run)  # last checkpoint: step 2
+    monkeypatch.setattr(trainer_lib, "build_trainer", crashing_at(5))
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        resume(run)  # last checkpoint: step 4
+    after_second_crash = train_rows(run)
+    assert list(after_second_crash["step"]) == list(range(5))  # steps 0-1 before the resume kept
+    monkeypatch.setattr(trainer_lib, "build_trainer", build)
+    resumed = resume(run)
+    rows = train_rows(resumed.run_dir)
+    assert list(rows["step"]) == list(range(6))
+    np.testing.assert_array_equal(rows["train/loss"], train_rows(reference.run_dir)["train/loss"])
+    assert not (run / "logs" / ".metrics.before-resume.csv").exists()
+
+
 def test_resume_can_extend_the_epochs(teacher_run, cache: Path, tmp_path: Path) -> None:
     config = student_config(cache, teacher_run.best, "trainer.epochs=1", kind="student-s")
     train(config, tmp_path / "run")

@@ -231,9 +231,18 @@ def _fit(
     metrics_csv = run_dir / "logs" / "metrics.csv"
     earlier_log = run_dir / "logs" / ".metrics.before-resume.csv"
     if ckpt_path is not None and metrics_csv.is_file() and not _is_launched_child():
+        if earlier_log.is_file():  # left by a resumed run that stopped before its merge
+            merge_resumed_log(earlier_log, metrics_csv)
         os.replace(metrics_csv, earlier_log)  # Lightning's CSVLogger would delete it
     trainer = build_trainer(config, run_dir, summary)
-    _run_fit(trainer, module, data, config, run_dir, ckpt_path)
+    try:
+        _run_fit(trainer, module, data, config, run_dir, ckpt_path)
+    except BaseException:
+        # interrupted or crashed: put the earlier rows back now, so that metrics.csv holds
+        # the whole run and a further resume starts from it
+        if trainer.is_global_zero and earlier_log.is_file():
+            merge_resumed_log(earlier_log, metrics_csv)
+        raise
     curves = None
     if trainer.is_global_zero:
         curves = _finish_logs(config, run_dir, metrics_csv, earlier_log)
