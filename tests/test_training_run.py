@@ -182,25 +182,35 @@ class _Crash(pl.Callback):
             raise RuntimeError("simulated crash")
 
 
+_BUILD_TRAINER = trainer_lib.build_trainer
+
+
+def _crash_at(monkeypatch: pytest.MonkeyPatch, step: int | None) -> None:
+    """Make the next runs crash before optimizer step ``step`` (None: no crash)."""
+
+    def crashing(*args, **kwargs):
+        built = _BUILD_TRAINER(*args, **kwargs)
+        built.callbacks.append(_Crash(at_step=step))
+        return built
+
+    monkeypatch.setattr(trainer_lib, "build_trainer", _BUILD_TRAINER if step is None else crashing)
+
+
+def _crash_test_config(cache: Path, teacher: Path):
+    return student_config(
+        cache, teacher, "model.overrides.dropout=0.2", "trainer.checkpoint_every_n_steps=2"
+    )
+
+
 def test_resume_after_a_crash_mid_epoch_gives_the_uninterrupted_numbers(
     teacher_run, cache: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    config = student_config(
-        cache, teacher_run.best, "model.overrides.dropout=0.2", "trainer.checkpoint_every_n_steps=2"
-    )
+    config = _crash_test_config(cache, teacher_run.best)
     reference = train(config, tmp_path / "uninterrupted")
-
-    build = trainer_lib.build_trainer
-
-    def crashing(*args, **kwargs):
-        built = build(*args, **kwargs)
-        built.callbacks.append(_Crash(at_step=5))
-        return built
-
-    monkeypatch.setattr(trainer_lib, "build_trainer", crashing)
+    _crash_at(monkeypatch, 5)
     with pytest.raises(RuntimeError, match="simulated crash"):
         train(config, tmp_path / "crashed")
-    monkeypatch.setattr(trainer_lib, "build_trainer", build)
+    _crash_at(monkeypatch, None)
     saved = torch.load(tmp_path / "crashed" / "checkpoints" / "last.ckpt", weights_only=True)
     assert saved["global_step"] == 4 and saved["epoch"] == 1  # mid-epoch 1 (steps 3, 4, 5)
 
@@ -217,30 +227,18 @@ def test_a_resumed_run_that_crashes_keeps_its_whole_log_for_the_next_resume(
     teacher_run, cache: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A resume that crashes too must not lose the rows logged before the first resume."""
-    config = student_config(
-        cache, teacher_run.best, "model.overrides.dropout=0.2", "trainer.checkpoint_every_n_steps=2"
-    )
+    config = _crash_test_config(cache, teacher_run.best)
     reference = train(config, tmp_path / "uninterrupted")
-    build = trainer_lib.build_trainer
-
-    def crashing_at(step: int):
-        def crashing(*args, **kwargs):
-            built = build(*args, **kwargs)
-            built.callbacks.append(_Crash(at_step=step))
-            return built
-
-        return crashing
-
     run = tmp_path / "crashed"
-    monkeypatch.setattr(trainer_lib, "build_trainer", crashing_at(3))
+    _crash_at(monkeypatch, 3)
     with pytest.raises(RuntimeError, match="simulated crash"):
         train(config, run)  # last checkpoint: step 2
-    monkeypatch.setattr(trainer_lib, "build_trainer", crashing_at(5))
+    _crash_at(monkeypatch, 5)
     with pytest.raises(RuntimeError, match="simulated crash"):
         resume(run)  # last checkpoint: step 4
     after_second_crash = train_rows(run)
     assert list(after_second_crash["step"]) == list(range(5))  # steps 0-1 before the resume kept
-    monkeypatch.setattr(trainer_lib, "build_trainer", build)
+    _crash_at(monkeypatch, None)
     resumed = resume(run)
     rows = train_rows(resumed.run_dir)
     assert list(rows["step"]) == list(range(6))
