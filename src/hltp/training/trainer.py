@@ -237,15 +237,16 @@ def _fit(
     trainer = build_trainer(config, run_dir, summary)
     try:
         _run_fit(trainer, module, data, config, run_dir, ckpt_path)
-    except BaseException:
-        # interrupted or crashed: put the earlier rows back now, so that metrics.csv holds
-        # the whole run and a further resume starts from it
+    finally:
+        # finished, interrupted or crashed: put the earlier rows back, so that metrics.csv
+        # holds the whole run and a further resume starts from it
         if trainer.is_global_zero and earlier_log.is_file():
             merge_resumed_log(earlier_log, metrics_csv)
-        raise
     curves = None
-    if trainer.is_global_zero:
-        curves = _finish_logs(config, run_dir, metrics_csv, earlier_log)
+    if trainer.is_global_zero and metrics_csv.is_file():
+        curves = plot_loss_curves(
+            metrics_csv, run_dir / CURVES_NAME, title=f"hltp train {config.kind}: {run_dir.name}"
+        )
     return _result(trainer, config, run_dir, curves)
 
 
@@ -290,22 +291,6 @@ def _run_fit(
             if trainer.interrupted:  # Lightning turns Ctrl-C into sys.exit(1)
                 raise TrainingInterrupted(run_dir, config.kind) from None
             raise
-
-
-def _finish_logs(
-    config: TrainConfig, run_dir: Path, metrics_csv: Path, earlier_log: Path
-) -> Path | None:
-    """Merge the log of the run before a resume back in and draw the loss curves (the first
-    process only); the curves' PNG, or None."""
-    if earlier_log.is_file():
-        merge_resumed_log(earlier_log, metrics_csv)
-    if metrics_csv.is_file():
-        return plot_loss_curves(
-            metrics_csv,
-            run_dir / CURVES_NAME,
-            title=f"hltp train {config.kind}: {run_dir.name}",
-        )
-    return None
 
 
 def _result(
