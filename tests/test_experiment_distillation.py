@@ -12,6 +12,7 @@ import yaml
 
 from _training_cache import QUICK_TRAIN_FLAGS, TINY_TEACHER_FLAGS, make_cache
 from hltp.cli.main import main
+from hltp.experiments.distillation import _notes
 from hltp.experiments.paired import (
     paired_differences,
     paired_t_p_value,
@@ -58,6 +59,19 @@ def test_t_criterion_p_value_by_hand() -> None:
     assert paired_t_p_value(2.0, 3) == pytest.approx(1.0 - 2.0 / np.sqrt(6.0), rel=1e-9)
     with pytest.raises(ValueError, match="2 seeds"):
         paired_t_p_value(2.0, 1)
+
+
+@pytest.mark.parametrize(
+    ("seeds", "p", "freedom"),
+    [(2, "0.30", "with 1 degree of freedom"), (3, "0.18", "with 2 degrees of freedom")],
+)
+def test_the_notes_state_the_screens_p_value_and_its_degrees_of_freedom(
+    seeds: int, p: str, freedom: str
+) -> None:
+    # one degree of freedom: P(|T| > 2) = 1 - 2 atan(2) / pi = 0.295
+    notes = _notes(seeds, given_teacher=True)
+    assert f"n = {seeds} seeds, |t| > 2 corresponds to a two-sided paired-t p of {p}" in notes
+    assert freedom + " is larger than 2" in notes
 
 
 # ------------------------------------------------------------------ vehicle bootstrap

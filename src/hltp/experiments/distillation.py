@@ -143,8 +143,9 @@ def _notes(seeds: int, given_teacher: bool) -> str:
     )
     t_note = (
         f" With n = {seeds} seeds, |t| > 2 corresponds to a two-sided paired-t p of "
-        f"{paired_t_p_value(2.0, seeds):.2f} (the 95 % t quantile with {seeds - 1} degrees "
-        "of freedom is larger than 2): a loose screen, not a significance test."
+        f"{paired_t_p_value(2.0, seeds):.2f} (the 95 % t quantile with {seeds - 1} "
+        f"degree{'s' if seeds > 2 else ''} of freedom is larger than 2): a loose screen, "
+        "not a significance test."
         if seeds > 1
         else " With one seed there is no spread: the paired check is not defined."
     )
