@@ -11,11 +11,13 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+import hltp
 from _training_cache import make_cache
 from hltp.errors import ConfigError
 from hltp.training import trainer as trainer_lib
 from hltp.training.checkpoint import load_model
 from hltp.training.config import load_config, resolve_config
+from hltp.training.sessions import read_sessions
 from hltp.training.trainer import resume, train
 
 TINY_TEACHER = [
@@ -79,6 +81,7 @@ def test_a_teacher_run_writes_config_checkpoints_logs_and_curves(teacher_run, ca
         "checkpoints/last.ckpt",
         "logs/metrics.csv",
         "loss_curves.png",
+        "sessions.jsonl",
     ):
         assert (run / name).is_file(), name
     assert load_config(run / "config.yaml") == teacher_run.config
@@ -244,6 +247,12 @@ def test_a_resumed_run_that_crashes_keeps_its_whole_log_for_the_next_resume(
     assert list(rows["step"]) == list(range(6))
     np.testing.assert_array_equal(rows["train/loss"], train_rows(reference.run_dir)["train/loss"])
     assert not (run / "logs" / ".metrics.before-resume.csv").exists()
+    # three sessions (start, two resumes), each with the threads and versions it ran with
+    sessions = read_sessions(run)
+    assert [s["session"] for s in sessions] == ["start", "resume", "resume"]
+    assert all(s["threads"] == torch.get_num_threads() for s in sessions)
+    assert {s["torch"] for s in sessions} == {torch.__version__}
+    assert {s["hltp"] for s in sessions} == {hltp.__version__}
 
 
 def test_resume_can_extend_the_epochs(teacher_run, cache: Path, tmp_path: Path) -> None:

@@ -11,6 +11,7 @@ A run directory holds::
                              and every trainer.checkpoint_every_n_steps; best.ckpt beside it)
       logs/metrics.csv       every logged metric (CSVLogger); TensorBoard files too if installed
       loss_curves.png        the curves of metrics.csv, drawn at the end of the run
+      sessions.jsonl         one line per hltp train / --resume: threads, versions, start time
 """
 
 from __future__ import annotations

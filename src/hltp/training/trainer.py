@@ -57,6 +57,7 @@ from hltp.training.run_dir import (
     merge_resumed_log,
     remove_run,
 )
+from hltp.training.sessions import append_session, session_record
 
 __all__ = [
     "CKPT_DIR",
@@ -235,6 +236,15 @@ def _fit(
             merge_resumed_log(earlier_log, metrics_csv)
         os.replace(metrics_csv, earlier_log)  # Lightning's CSVLogger would delete it
     trainer = build_trainer(config, run_dir, summary)
+    if trainer.is_global_zero and not _is_launched_child():
+        append_session(
+            run_dir,
+            session_record(
+                resumed=ckpt_path is not None,
+                accelerator=config.trainer.accelerator,
+                devices=config.trainer.devices,
+            ),
+        )
     try:
         _run_fit(trainer, module, data, config, run_dir, ckpt_path)
     finally:
