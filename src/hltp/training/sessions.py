@@ -1,10 +1,11 @@
 """What ran a training run: one line per ``hltp train`` or ``--resume``, in ``RUN/sessions.jsonl``.
 
-A run's numbers depend on more than its ``config.yaml``. The intra-op thread count changes the
-order of the float sums, and a training run amplifies that: on the I-80 piece two students of
-one config (they differed only in an early-stopping patience that neither run reached) ended
-4 cm apart at 5 s. Library versions change kernels too. So every session that trains into a
-run directory appends what it ran with; a run resumed elsewhere shows both sessions.
+A run's numbers depend on more than its ``config.yaml``: the intra-op thread count changes the
+order of the float sums, which a training run amplifies, and library versions change kernels.
+On the I-80 piece two students of one config (they differed only in an early-stopping patience
+that neither run reached) ended 4 cm apart at 5 s, and what else differed between them was not
+recorded. So every session that trains into a run directory appends what it ran with; a run
+resumed elsewhere shows both sessions.
 """
 
 from __future__ import annotations
@@ -15,8 +16,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import lightning
+import numpy
 import torch
 
+from hltp import __version__
 from hltp.io import write_text
 
 SESSIONS_NAME = "sessions.jsonl"
@@ -35,11 +39,6 @@ def session_record(*, resumed: bool, accelerator: str, devices: int | str) -> di
         ``hltp``, ``torch``, ``lightning``, ``numpy`` and Python, ``cuda`` (None on a CPU
         build) and ``platform`` (OS and machine type, no host name).
     """
-    import lightning
-    import numpy
-
-    from hltp import __version__
-
     return {
         "started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "session": "resume" if resumed else "start",

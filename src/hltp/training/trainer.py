@@ -236,7 +236,7 @@ def _fit(
             merge_resumed_log(earlier_log, metrics_csv)
         os.replace(metrics_csv, earlier_log)  # Lightning's CSVLogger would delete it
     trainer = build_trainer(config, run_dir, summary)
-    if trainer.is_global_zero and not _is_launched_child():
+    if not _is_launched_child():
         append_session(
             run_dir,
             session_record(
