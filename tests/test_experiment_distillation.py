@@ -12,7 +12,7 @@ import yaml
 
 from _training_cache import QUICK_TRAIN_FLAGS, TINY_TEACHER_FLAGS, make_cache
 from hltp.cli.main import main
-from hltp.experiments.distillation import _notes
+from hltp.experiments.distillation import _notes, per_seed_rows
 from hltp.experiments.paired import (
     paired_differences,
     paired_t_p_value,
@@ -52,6 +52,23 @@ def test_one_seed_has_no_spread_and_no_verdict() -> None:
     assert np.all(np.isnan(diff.sd)) and not diff.exceeds.any()
     with pytest.raises(ValueError, match="equal"):
         paired_differences([[1.0]], [[1.0, 2.0]])
+
+
+@pytest.mark.parametrize(
+    ("figures", "seeds", "expected"),
+    [
+        ([[1.0, 2.0]], 3, [[1.0, 2.0]] * 3),  # one run (a given teacher) stands for every seed
+        ([[1.0, 2.0], [3.0, 4.0]], 2, [[1.0, 2.0], [3.0, 4.0]]),  # one row per seed: as is
+        ([1.0, 2.0], 1, [[1.0, 2.0]]),
+    ],
+)
+def test_per_seed_rows(figures: list, seeds: int, expected: list) -> None:
+    np.testing.assert_array_equal(per_seed_rows(np.array(figures), seeds), expected)
+
+
+def test_per_seed_rows_refuses_another_count_of_rows() -> None:
+    with pytest.raises(ValueError, match="2 rows of figures for 3 seeds"):
+        per_seed_rows(np.zeros((2, 6)), 3)
 
 
 def test_t_criterion_p_value_by_hand() -> None:
@@ -198,18 +215,27 @@ def test_distillation_quick_end_to_end(cache: Path, tmp_path: Path) -> None:
     for column in HORIZONS:
         assert np.all(rmse[f"{column}_mean"] > 0)
     paired = read_table(tmp_path / "distillation_2.csv")
-    assert paired["comparison"].tolist() == ["fixed - none", "KDM - none", "KDM - fixed"]
+    assert paired["comparison"].tolist() == [
+        "fixed - none",
+        "KDM - none",
+        "KDM - fixed",
+        "teacher - none",
+    ]
     assert "exceeds the seed spread at" in paired.columns
     assert set(paired["seeds"]) == {2}
     by_model = rmse.set_index("model")
     kdm, none = VARIANTS["student"].label, VARIANTS["student-none"].label
-    np.testing.assert_allclose(
-        paired.set_index("comparison").loc["KDM - none", "AVG_mean"],
-        by_model.loc[kdm, "AVG_mean"] - by_model.loc[none, "AVG_mean"],
-        rtol=1e-9,
-    )
+    teacher = VARIANTS["teacher"].label
+    assert by_model.loc[teacher, "seeds"] == 2  # one teacher per seed, paired with its seed
+    for comparison, a in (("KDM - none", kdm), ("teacher - none", teacher)):
+        np.testing.assert_allclose(
+            paired.set_index("comparison").loc[comparison, "AVG_mean"],
+            by_model.loc[a, "AVG_mean"] - by_model.loc[none, "AVG_mean"],
+            rtol=1e-9,
+        )
     boot = read_table(tmp_path / "distillation_3.csv")
-    assert len(boot) == 9 and boot["quantity"].tolist()[:3] == ["difference", "2.5 %", "97.5 %"]
+    assert len(boot) == 12 and boot["quantity"].tolist()[:3] == ["difference", "2.5 %", "97.5 %"]
+    assert boot["comparison"].tolist()[-3:] == ["teacher - none"] * 3
     for column in HORIZONS:
         low = boot[boot["quantity"] == "2.5 %"][f"{column}_mean"].to_numpy()
         high = boot[boot["quantity"] == "97.5 %"][f"{column}_mean"].to_numpy()
@@ -295,6 +321,21 @@ def test_given_teacher_is_not_trained_and_every_seed_distils_from_it(
     digest = given_teacher(teacher_run).fingerprint
     assert f"--teacher {teacher_run}" in md and digest in md
     assert "the one given teacher" in md
+    # teacher - none: the one teacher against each seed of the teacher-free student
+    paired = read_table(tmp_path / "distillation_2.csv").set_index("comparison")
+    none = VARIANTS["student-none"].label
+    for column in HORIZONS:
+        np.testing.assert_allclose(
+            paired.loc["teacher - none", f"{column}_mean"],
+            by_model.loc[VARIANTS["teacher"].label, f"{column}_mean"]
+            - by_model.loc[none, f"{column}_mean"],
+            rtol=1e-9,
+            atol=1e-12,
+        )
+        np.testing.assert_allclose(
+            paired.loc["teacher - none", f"{column}_sd"], by_model.loc[none, f"{column}_sd"]
+        )
+    assert "its sd is the student's spread alone" in md
     # the same command reuses every run; the students of another teacher file are other runs
     before = sorted(p.name for p in (tmp_path / "runs" / "student").iterdir())
     assert main(distillation_args(cache, tmp_path, "--teacher", str(teacher_run))) == 0

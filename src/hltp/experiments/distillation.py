@@ -6,8 +6,10 @@ distillation terms at all, ``distill.modulation: none``), distilled with fixed u
 as reference rows. Tables (``OUT/distillation.md``, ``.csv``, ``_2.csv`` ...):
 
 1. RMSE per horizon, most likely mode, mean ± sd over seeds;
-2. paired differences over seeds (fixed - none, KDM - none, KDM - fixed) with the verdict
-   ``|mean| > 2 sd / sqrt(n)`` (:func:`hltp.experiments.paired.paired_differences`);
+2. paired differences over seeds (fixed - none, KDM - none, KDM - fixed, and teacher - none:
+   the paper's premise, a teacher better than the student trained without it) with the
+   verdict ``|mean| > 2 sd / sqrt(n)`` (:func:`hltp.experiments.paired.paired_differences`);
+   a teacher given with ``--teacher`` is one run, set against every seed of the student;
 3. a cluster bootstrap over test vehicles of the RMSE difference, the per-sample squared
    errors averaged over seeds (:func:`hltp.experiments.paired.vehicle_bootstrap`);
 4. RMSE per horizon, best of 9 modes.
@@ -50,10 +52,14 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = (
     ("fixed - none", "student-F", "student-none"),
     ("KDM - none", "student", "student-none"),
     ("KDM - fixed", "student", "student-F"),
+    ("teacher - none", "teacher", "student-none"),
 )
 """(label, model A, model B) of the differences ``A - B`` reported (negative: A is better)."""
 
 STUDENT_NAMES: tuple[str, ...] = ("student-none", "student-F", "student")
+COMPARED_NAMES: tuple[str, ...] = ("teacher", *STUDENT_NAMES)
+"""The trained models the comparisons name (the teacher reads 16 history steps, the students
+8: the same test samples in another view)."""
 BOOTSTRAP_RESAMPLES = 1000
 BOOTSTRAP_SEED = 0
 
@@ -126,6 +132,21 @@ def _seed_averaged_errors(ctx: Context, runs: Runs, name: str) -> tuple[np.ndarr
     return np.mean(np.stack(per_seed), axis=0), labels
 
 
+def per_seed_rows(figures: np.ndarray, seeds: int) -> np.ndarray:
+    """(n, H) one row per seed: ``figures`` as they are, or its single row (a model evaluated
+    once, such as a given teacher) repeated for each of the ``seeds``.
+
+    Raises:
+        ValueError: neither one row nor ``seeds`` rows.
+    """
+    rows = np.atleast_2d(figures)
+    if rows.shape[0] == seeds:
+        return rows
+    if rows.shape[0] == 1:
+        return np.repeat(rows, seeds, axis=0)
+    raise ValueError(f"{rows.shape[0]} rows of figures for {seeds} seeds: need 1 or {seeds}")
+
+
 def _verdict(exceeds: np.ndarray, columns: Sequence[str], defined: bool) -> str:
     """The columns where a check holds, as text."""
     if not defined:
@@ -155,9 +176,18 @@ def _notes(seeds: int, given_teacher: bool) -> str:
         "(distillation terms with fixed unit weights); *KDM* is the default student. All "
         "three have the same architecture and history (8 steps), the distilled ones learn "
         f"from {teacher}.\n\n"
-        "Paired differences: seed k of one student against seed k of the other, A - B "
+        "Paired differences: seed k of one model against seed k of the other, A - B "
         "(negative: A has the lower RMSE); mean ± sd over the seeds. *Exceeds the seed "
-        "spread at* lists the columns where |mean| > 2 sd / sqrt(n)." + t_note + "\n\n"
+        "spread at* lists the columns where |mean| > 2 sd / sqrt(n)."
+        + (
+            " *teacher - none* sets the one given teacher against every seed of the student "
+            "without teacher, so its sd is the student's spread alone (the teacher's own "
+            "is not measured)."
+            if given_teacher
+            else ""
+        )
+        + t_note
+        + "\n\n"
         f"Vehicle bootstrap: each sample's squared error per horizon is averaged over the "
         f"seeds, then the test vehicles are resampled with replacement "
         f"({BOOTSTRAP_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}; all samples of a vehicle "
@@ -201,9 +231,9 @@ def distillation(ctx: Context) -> list[Path]:
         unit="m",
         decimals=3,
     )
-    errors = {name: _seed_averaged_errors(ctx, runs, name) for name in STUDENT_NAMES}
+    errors = {name: _seed_averaged_errors(ctx, runs, name) for name in COMPARED_NAMES}
     for label, a, b in COMPARISONS:
-        diff = paired_differences(per_seed[a], per_seed[b])
+        diff = paired_differences(per_seed_rows(per_seed[a], n), per_seed_rows(per_seed[b], n))
         paired.add([label, _verdict(diff.exceeds, RMSE_COLUMNS, n > 1)], diff.differences)
         (sq_a, vehicles), (sq_b, vehicles_b) = errors[a], errors[b]
         if not np.array_equal(vehicles, vehicles_b):
