@@ -56,10 +56,6 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = (
 )
 """(label, model A, model B) of the differences ``A - B`` reported (negative: A is better)."""
 
-STUDENT_NAMES: tuple[str, ...] = ("student-none", "student-F", "student")
-COMPARED_NAMES: tuple[str, ...] = ("teacher", *STUDENT_NAMES)
-"""The trained models the comparisons name (the teacher reads 16 history steps, the students
-8: the same test samples in another view)."""
 BOOTSTRAP_RESAMPLES = 1000
 BOOTSTRAP_SEED = 0
 
@@ -231,7 +227,10 @@ def distillation(ctx: Context) -> list[Path]:
         unit="m",
         decimals=3,
     )
-    errors = {name: _seed_averaged_errors(ctx, runs, name) for name in COMPARED_NAMES}
+    # every model a comparison names; the teacher reads 16 history steps, the students 8
+    # (the same test samples in another view, checked by their vehicle labels below)
+    compared = dict.fromkeys(name for _, *pair in COMPARISONS for name in pair)
+    errors = {name: _seed_averaged_errors(ctx, runs, name) for name in compared}
     for label, a, b in COMPARISONS:
         diff = paired_differences(per_seed_rows(per_seed[a], n), per_seed_rows(per_seed[b], n))
         paired.add([label, _verdict(diff.exceeds, RMSE_COLUMNS, n > 1)], diff.differences)
