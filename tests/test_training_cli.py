@@ -58,12 +58,15 @@ def test_teacher_then_student_from_the_teacher_run_dir(runs, capsys: pytest.Capt
                 "--resume",
                 "--epochs",
                 "2",
+                "--patience",
+                "6",
                 "--no-progress",
             ]
         )
         == 0
     )
-    assert "epochs: 2" in (student / "config.yaml").read_text()
+    saved = (student / "config.yaml").read_text()
+    assert "epochs: 2" in saved and "patience: 6" in saved
 
 
 @pytest.mark.parametrize(

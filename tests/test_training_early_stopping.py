@@ -16,8 +16,11 @@ class _Strategy:
         return decision
 
 
-def _validate(stopper: FinalPhaseEarlyStopping, curve: list[float]) -> int | None:
-    """Feed one validation value per epoch; returns the epoch the run stops after (or None)."""
+def _validate(
+    stopper: FinalPhaseEarlyStopping, curve: list[float], first_epoch: int = 0
+) -> int | None:
+    """Feed one validation value per epoch from ``first_epoch`` on (later: a resumed run);
+    returns the epoch the run stops after (or None)."""
     trainer = SimpleNamespace(
         state=SimpleNamespace(fn=TrainerFn.FITTING),
         sanity_checking=False,
@@ -28,6 +31,8 @@ def _validate(stopper: FinalPhaseEarlyStopping, curve: list[float]) -> int | Non
         current_epoch=0,
     )
     for epoch, value in enumerate(curve):
+        if epoch < first_epoch:
+            continue
         trainer.current_epoch = epoch
         trainer.callback_metrics = {MONITOR: torch.tensor(value)}
         stopper.on_validation_end(trainer, None)  # type: ignore[arg-type]
@@ -63,3 +68,14 @@ def test_the_phase_state_survives_a_resume() -> None:
     restored.load_state_dict(stopper.state_dict())
     assert restored.counting and restored.wait_count == stopper.wait_count == 1
     assert float(restored.best_score) == pytest.approx(1.5)
+
+
+def test_a_resume_keeps_the_configured_patience() -> None:
+    """The checkpoint's patience (2, spent) does not override a longer configured one (4)."""
+    stopper = FinalPhaseEarlyStopping(MONITOR, patience=2, mode="min", start_epoch=0)
+    assert _validate(stopper, [1.0, 1.1, 1.2]) == 2
+    longer = FinalPhaseEarlyStopping(MONITOR, patience=4, mode="min", start_epoch=0)
+    longer.load_state_dict(stopper.state_dict())
+    assert longer.patience == 4 and longer.wait_count == 2 and longer.counting
+    # two more validations without improvement reach the new patience, not the first one
+    assert _validate(longer, [1.0, 1.1, 1.2, 1.3, 1.4], first_epoch=3) == 4

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+import warnings
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -262,6 +264,32 @@ def test_resume_can_extend_the_epochs(teacher_run, cache: Path, tmp_path: Path) 
     assert extended.config.trainer.epochs == 2
     assert load_config(tmp_path / "run" / "config.yaml").trainer.epochs == 2
     assert list(metrics(tmp_path / "run")[lambda f: f["val/rmse"].notna()]["epoch"]) == [0, 1]
+
+
+def test_a_copied_run_resumes_with_its_best_score_and_a_longer_patience(
+    teacher_run, cache: Path, tmp_path: Path
+) -> None:
+    """A run folder copied elsewhere and continued with more epochs and more patience keeps
+    its best score (Lightning forgets it when the checkpoint folder moved, and the first
+    validation would then overwrite best.safetensors) and takes the new patience (Lightning's
+    early-stopping state would restore the old one)."""
+    config = student_config(cache, teacher_run.best, "trainer.epochs=1", kind="student-s")
+    train(config, tmp_path / "run")
+    copy = tmp_path / "elsewhere" / "run"
+    shutil.copytree(tmp_path / "run", copy)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        resume(copy, trainer_overrides={"epochs": 3, "patience": 6})
+    assert not [w for w in caught if "dirpath has changed" in str(w.message)]
+    saved = torch.load(copy / "checkpoints" / "last.ckpt", weights_only=False)["callbacks"]
+    best = next(v for k, v in saved.items() if k.startswith("BestCheckpoint"))
+    stopper = next(v for k, v in saved.items() if k.startswith("FinalPhaseEarlyStopping"))
+    validations = metrics(copy)["val/rmse_horizons"].dropna()
+    assert len(validations) == 3
+    assert float(best["best_model_score"]) == pytest.approx(float(validations.min()))
+    assert Path(best["best_model_path"]).parent == (copy / "checkpoints").resolve()
+    assert stopper["patience"] == 6
+    assert load_config(copy / "config.yaml").trainer.patience == 6
 
 
 def test_a_new_run_refuses_an_existing_run_dir(teacher_run, cache: Path) -> None:

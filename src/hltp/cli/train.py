@@ -61,6 +61,13 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--epochs", type=int, help="training epochs (trainer.epochs)")
     parser.add_argument("--max-steps", type=int, help="stop after this many optimizer steps")
     parser.add_argument(
+        "--patience",
+        type=int,
+        metavar="N",
+        help="stop after N validations without improvement (trainer.patience; 0: never). "
+        "With --resume, a run stopped by patience continues with the longer one",
+    )
+    parser.add_argument(
         "--batch-size", type=int, help="scenes per batch and device (data.batch_size)"
     )
     parser.add_argument("--teacher", metavar="CKPT", help="teacher checkpoint (students only)")
@@ -91,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
         if given:
             raise ConfigError(
                 f"--resume continues the saved run as configured; drop {', '.join(given)} "
-                "(only --epochs, --max-steps, --devices, --num-nodes, --accelerator may change)"
+                "(only --epochs, --max-steps, --patience, --devices, --num-nodes, --accelerator "
+                "may change)"
             )
         saved = Path(args.out) / "config.yaml"
         if saved.is_file():
@@ -112,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
             trainer_overrides={
                 "epochs": args.epochs,
                 "max_steps": args.max_steps,
+                "patience": args.patience,
                 "devices": args.devices,
                 "num_nodes": args.num_nodes,
                 "accelerator": args.accelerator,
@@ -129,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
         "data.cache": str(Path(args.data).resolve()),
         "trainer.epochs": args.epochs,
         "trainer.max_steps": args.max_steps,
+        "trainer.patience": args.patience,
         "data.batch_size": args.batch_size,
         "distill.teacher": str(Path(args.teacher).resolve()) if args.teacher else None,
         "trainer.devices": args.devices,

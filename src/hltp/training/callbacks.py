@@ -46,6 +46,35 @@ class _ExportingCheckpoint(ModelCheckpoint):
         self.run_dir = run_dir
         self.data_summary = data_summary
 
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Restore the saved state, also when the run directory was moved or copied.
+
+        Lightning restores ``best_model_score`` only when the checkpoint's ``dirpath`` equals
+        this one; otherwise it warns and forgets the score, so the first validation of a
+        resumed copy would count as an improvement and overwrite ``best.safetensors`` with a
+        worse model. A run's checkpoints always lie in ``<run dir>/checkpoints`` under fixed
+        names, so the saved paths are moved to this run's folder instead.
+        """
+        saved_dir = state_dict.get("dirpath")
+        if saved_dir is not None and self.dirpath is not None and saved_dir != self.dirpath:
+            here = Path(self.dirpath)
+
+            def moved(path: Any) -> Any:
+                return str(here / Path(path).name) if path else path
+
+            state_dict = {
+                **state_dict,
+                "dirpath": self.dirpath,
+                "best_model_path": moved(state_dict.get("best_model_path")),
+                "kth_best_model_path": moved(state_dict.get("kth_best_model_path")),
+                "last_model_path": moved(state_dict.get("last_model_path")),
+                "best_k_models": {
+                    moved(path): score
+                    for path, score in (state_dict.get("best_k_models") or {}).items()
+                },
+            }
+        super().load_state_dict(state_dict)
+
     def _save_checkpoint(self, trainer: pl.Trainer, filepath: str) -> None:
         super()._save_checkpoint(trainer, filepath)
         if trainer.is_global_zero:
@@ -133,8 +162,16 @@ class FinalPhaseEarlyStopping(EarlyStopping):
         return {**super().state_dict(), "counting": self.counting}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Restore the count, the best score and the phase; keep the configured patience.
+
+        Lightning's own state carries the patience of the run that saved it, which would
+        silently undo a longer ``trainer.patience`` given on resume (a run stopped by
+        patience continued with more of it). The config is the source of truth.
+        """
+        patience = self.patience
         self.counting = bool(state_dict.get("counting", False))
         super().load_state_dict({k: v for k, v in state_dict.items() if k != "counting"})
+        self.patience = patience
 
 
 def plain_metric(value: Any) -> Any:
