@@ -292,6 +292,33 @@ def test_a_copied_run_resumes_with_its_best_score_and_a_longer_patience(
     assert load_config(copy / "config.yaml").trainer.patience == 6
 
 
+def test_a_step_checkpoint_on_an_epochs_last_batch_resumes_twice_without_repeating(
+    teacher_run, cache: Path, tmp_path: Path
+) -> None:
+    """When a step checkpoint falls on the last batch of an epoch, it used to stand for the
+    epoch's end (the save after validation was skipped as the same step): a resume from it
+    skipped that epoch's validation and left the epoch counters one behind, and a second
+    resume trained the last epoch again."""
+    config = student_config(
+        cache,
+        teacher_run.best,
+        "trainer.epochs=1",
+        "trainer.limit_train_batches=2",
+        "trainer.checkpoint_every_n_steps=2",
+        kind="student-s",
+    )
+    run = tmp_path / "run"
+    train(config, run)
+    resume(run, trainer_overrides={"epochs": 2})
+    resume(run, trainer_overrides={"epochs": 3})
+    frame = metrics(run)
+    assert list(frame["epoch"][frame["val/rmse_horizons"].notna()]) == [0, 1, 2]
+    assert list(train_rows(run)["step"]) == list(range(6))
+    saved = torch.load(run / "checkpoints" / "last.ckpt", weights_only=False)
+    assert saved["global_step"] == 6
+    assert saved["loops"]["fit_loop"]["epoch_progress"]["total"]["started"] == 3
+
+
 def test_a_new_run_refuses_an_existing_run_dir(teacher_run, cache: Path) -> None:
     from hltp.errors import CheckpointError, ConfigError
 

@@ -100,7 +100,14 @@ class LastCheckpoint(_ExportingCheckpoint):
     ``every_n_steps`` optimiser steps (0: epoch ends only). When training stops between
     those (``max_steps``), ``last.safetensors`` is still refreshed at the end, but not
     ``last.ckpt``: Lightning would treat a checkpoint taken there as the end of the epoch and
-    a resumed run would skip the rest of it."""
+    a resumed run would skip the rest of it.
+
+    No step checkpoint is taken on an epoch's last batch: the save after that epoch's
+    validation would then be skipped as the same step, and the checkpoint would stand for
+    the epoch's end while taken before its validation and its end-of-epoch bookkeeping. A
+    resume from it skipped that validation and left Lightning's epoch counters one behind,
+    so the next resume trained the last epoch again (measured on a 30-minute SUMO teacher,
+    100 batches an epoch and a step checkpoint every 1,000)."""
 
     export_name = LAST_NAME
 
@@ -120,6 +127,7 @@ class LastCheckpoint(_ExportingCheckpoint):
         if (
             self.every_n_steps > 0
             and step % self.every_n_steps == 0
+            and not trainer.fit_loop.epoch_loop.batch_progress.is_last_batch
             and self.dirpath is not None
             and not self._should_skip_saving_checkpoint(trainer)
         ):
