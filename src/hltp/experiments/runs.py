@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from hltp.errors import ConfigError
+from hltp.experiments.extension import find_continuation
 from hltp.experiments.specs import TEACHER, Variant
 from hltp.io import write_text
 from hltp.samples.cache import data_identity
@@ -168,17 +169,45 @@ def train_or_reuse(
     best = run_dir / "best.safetensors"
     if done.is_file() and best.is_file():
         return TrainedRun(variant, seed, run_dir, best, fp, reused=True)
+    record: dict[str, Any] = {"variant": variant.name, "seed": seed, "fingerprint": fp}
     if (run_dir / CKPT_DIR / LAST_CKPT).is_file():
         resume(run_dir)
     else:
         if run_dir.exists():  # an attempt that stopped before its first checkpoint
             shutil.rmtree(run_dir)
-        train(config, run_dir)
-    write_text(
-        done,
-        json.dumps({"variant": variant.name, "seed": seed, "fingerprint": fp}, indent=2) + "\n",
-    )
+        teacher_fp = teacher.fingerprint if teacher else None
+        earlier = find_continuation(
+            runs_root / variant.name, seed, to_dict(config), data_summary, teacher_fp, DONE_NAME
+        )
+        if earlier is None:
+            train(config, run_dir)
+        else:
+            record["continued_from"] = earlier.source.name
+            _copy_run(earlier.source, run_dir, config, done=record if earlier.finished else None)
+            if earlier.finished:
+                return TrainedRun(variant, seed, run_dir, best, fp, reused=False)
+            resume(run_dir)
+    write_text(done, json.dumps(record, indent=2) + "\n")
     return TrainedRun(variant, seed, run_dir, best, fp, reused=False)
+
+
+def _copy_run(source: Path, run_dir: Path, config: Any, *, done: dict[str, Any] | None) -> None:
+    """Copy the run ``source`` to ``run_dir`` with ``config`` as its saved config (and the
+    finished marker ``done``), all at once: a copy interrupted half-way leaves nothing. A
+    teacher's precomputed outputs are copied only with a finished run (a continued teacher
+    gets another best checkpoint, which they do not belong to)."""
+    from hltp.training.config import save_config
+    from hltp.training.run_dir import CONFIG_NAME
+    from hltp.training.teacher_outputs import OUTPUTS_DIR
+
+    partial = run_dir.with_name(f".{run_dir.name}.partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    skipped = (DONE_NAME,) if done is not None else (DONE_NAME, OUTPUTS_DIR)
+    shutil.copytree(source, partial, ignore=shutil.ignore_patterns(*skipped))
+    save_config(config, partial / CONFIG_NAME)
+    if done is not None:
+        write_text(partial / DONE_NAME, json.dumps(done, indent=2) + "\n")
+    partial.rename(run_dir)
 
 
 def given_teacher(path: str | Path) -> TrainedRun:

@@ -86,6 +86,28 @@ def check_resumable(last: Path) -> None:
         )
 
 
+def training_progress(last: Path) -> tuple[int, int]:
+    """``(epochs trained, validations without improvement)`` saved in a training checkpoint.
+
+    The count is the early stopper's (:class:`~hltp.training.callbacks.FinalPhaseEarlyStopping`;
+    0 where the run had none).
+
+    Raises:
+        CheckpointError: the file is not a readable training checkpoint.
+    """
+    check_resumable(last)
+    state = torch.load(last, map_location="cpu", weights_only=True, mmap=True)
+    try:
+        epochs = int(state["loops"]["fit_loop"]["epoch_progress"]["current"]["processed"])
+    except (KeyError, TypeError):
+        epochs = int(state["epoch"]) + 1
+    wait = 0
+    for key, value in (state.get("callbacks") or {}).items():
+        if str(key).startswith("FinalPhaseEarlyStopping") and isinstance(value, dict):
+            wait = int(value.get("wait_count", 0))
+    return epochs, wait
+
+
 def merge_resumed_log(earlier: Path, current: Path) -> None:
     """Prepend the rows an interrupted run logged before its last checkpoint to ``current``.
 
