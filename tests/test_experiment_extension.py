@@ -113,6 +113,12 @@ def test_a_higher_ceiling_continues_the_finished_run_and_equals_a_fresh_run(
     # a second call reuses the continued run
     again = _train(cache, tmp_path / "runs", longer)
     assert again.reused and again.run_dir == continued.run_dir
+    # interrupted before its marker: resumed, and still recorded as a continuation
+    (continued.run_dir / DONE_NAME).unlink()
+    resumed = _train(cache, tmp_path / "runs", longer)
+    assert not resumed.reused and resumed.run_dir == continued.run_dir
+    done = json.loads((continued.run_dir / DONE_NAME).read_text())
+    assert done["continued_from"] == short.run_dir.name
 
 
 def test_a_run_is_not_continued_from_another_seed_or_other_settings(

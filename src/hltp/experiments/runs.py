@@ -8,6 +8,8 @@ teacher's path by the teacher run's fingerprint), so:
 * same config, same data -> the finished run is reused (no training);
 * an interrupted run (no ``experiment-run.json``) continues from ``checkpoints/last.ckpt``,
   or starts again when it had not written one yet;
+* only a higher ``trainer.epochs`` or a longer ``trainer.patience`` -> the finished run of the
+  lower one is copied and continued (:mod:`hltp.experiments.extension`);
 * anything else changed -> another folder, trained afresh.
 
 A teacher trained elsewhere can stand in for the experiment's own (``--teacher CKPT``,
@@ -32,6 +34,8 @@ from hltp.io import write_text
 from hltp.samples.cache import data_identity
 
 DONE_NAME = "experiment-run.json"
+CONTINUED_NAME = "continued-from.txt"
+"""In a run continued from another (:mod:`hltp.experiments.extension`): that run's folder name."""
 
 QUICK_OVERRIDES: tuple[str, ...] = (
     "data.batch_size=16",
@@ -171,6 +175,8 @@ def train_or_reuse(
         return TrainedRun(variant, seed, run_dir, best, fp, reused=True)
     record: dict[str, Any] = {"variant": variant.name, "seed": seed, "fingerprint": fp}
     if (run_dir / CKPT_DIR / LAST_CKPT).is_file():
+        if (run_dir / CONTINUED_NAME).is_file():  # a continuation interrupted: still one
+            record["continued_from"] = (run_dir / CONTINUED_NAME).read_text().strip()
         resume(run_dir)
     else:
         if run_dir.exists():  # an attempt that stopped before its first checkpoint
@@ -205,6 +211,7 @@ def _copy_run(source: Path, run_dir: Path, config: Any, *, done: dict[str, Any] 
     skipped = (DONE_NAME,) if done is not None else (DONE_NAME, OUTPUTS_DIR)
     shutil.copytree(source, partial, ignore=shutil.ignore_patterns(*skipped))
     save_config(config, partial / CONFIG_NAME)
+    write_text(partial / CONTINUED_NAME, source.name + "\n")
     if done is not None:
         write_text(partial / DONE_NAME, json.dumps(done, indent=2) + "\n")
     partial.rename(run_dir)
