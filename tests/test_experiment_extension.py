@@ -73,7 +73,7 @@ def _schedule(*settings: str) -> Schedule:
     return Schedule(quick=True, accelerator="cpu", settings=("trainer.patience=0", *settings))
 
 
-def _train(cache: Path, root: Path, schedule: Schedule, seed: int = 0):
+def _train(cache: Path, root: Path, schedule: Schedule, seed: int = 0, log: list | None = None):
     summary = SampleCache.open(cache).summary
     return train_or_reuse(
         VARIANTS["cs-lstm"],
@@ -82,6 +82,7 @@ def _train(cache: Path, root: Path, schedule: Schedule, seed: int = 0):
         data_summary=summary,
         runs_root=root,
         schedule=schedule,
+        report=None if log is None else log.append,
     )
 
 
@@ -95,7 +96,11 @@ def test_a_higher_ceiling_continues_the_finished_run_and_equals_a_fresh_run(
     short = _train(cache, tmp_path / "runs", _schedule())  # the quick schedule: 2 epochs
     source_best = short.checkpoint.read_bytes()
     longer = _schedule("trainer.epochs=3")
-    continued = _train(cache, tmp_path / "runs", longer)
+    log: list[str] = []
+    continued = _train(cache, tmp_path / "runs", longer, log=log)
+    assert log == [
+        f"cs-lstm seed 0: continuing {short.run_dir} (2 epochs) with the new ceiling or patience"
+    ]
     assert continued.run_dir != short.run_dir and not continued.reused
     done = json.loads((continued.run_dir / DONE_NAME).read_text())
     assert done["continued_from"] == short.run_dir.name
@@ -149,7 +154,12 @@ def test_a_run_stopped_where_the_new_settings_stop_is_copied_not_trained(
     assert training_progress(last) == (2, 2)
     sessions = (earlier.run_dir / "sessions.jsonl").read_text()
     higher = Schedule(quick=True, accelerator="cpu", settings=(*patience, "trainer.epochs=5"))
-    copied = _train(cache, root, higher)
+    log: list[str] = []
+    copied = _train(cache, root, higher, log=log)
+    assert log == [
+        f"cs-lstm seed 0: copied from {earlier.run_dir} (2 epochs), which stopped where these "
+        "settings stop"
+    ]
     done = json.loads((copied.run_dir / DONE_NAME).read_text())
     assert done["continued_from"] == earlier.run_dir.name
     assert (copied.run_dir / "sessions.jsonl").read_text() == sessions  # nothing trained

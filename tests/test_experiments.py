@@ -95,6 +95,9 @@ def check_rmse_columns(frame: pd.DataFrame) -> None:
 @pytest.mark.slow
 def test_overall_then_protocols_reuse_the_trained_runs(cache: Path, out: Path, capsys) -> None:
     assert run_quick("overall", cache, out) == 0
+    log = capsys.readouterr().err  # one line per trained model and seed, before its training
+    assert "hltp experiment: student seed 0: training " in log
+    assert log.index("teacher seed 0: training") < log.index("student seed 0: training")
     head, frame = read_table(out / "overall.csv")
     check_head(head, "overall")
     labels = [VARIANTS[name].label for name in OVERALL]
@@ -119,6 +122,7 @@ def test_overall_then_protocols_reuse_the_trained_runs(cache: Path, out: Path, c
     stamps = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/*/best.safetensors")}
 
     assert run_quick("protocols", cache, out) == 0
+    assert "hltp experiment: student seed 0: reused " in capsys.readouterr().err
     assert {
         p: p.stat().st_mtime_ns for p in out.glob("runs/*/*/best.safetensors")
     } == stamps  # reused, not trained again

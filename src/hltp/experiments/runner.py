@@ -8,6 +8,7 @@ Each experiment writes ``OUT/<name>.md`` and ``OUT/<name>.csv`` (more tables: ``
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -122,8 +123,14 @@ def train_variants(ctx: Context, names: Sequence[str]) -> Runs:
                 runs_root=ctx.out / "runs",
                 schedule=ctx.schedule,
                 teacher=teacher,
+                report=_report,
             )
     return runs
+
+
+def _report(line: str) -> None:
+    """A line of the experiment's log on stderr (stdout carries the written files)."""
+    print(f"hltp experiment: {line}", file=sys.stderr, flush=True)
 
 
 def seeds_of(ctx: Context, variant: Variant) -> tuple[int, ...]:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -146,8 +147,11 @@ def train_or_reuse(
     runs_root: Path,
     schedule: Schedule,
     teacher: TrainedRun | None = None,
+    report: Callable[[str], None] | None = None,
 ) -> TrainedRun:
     """The finished run of ``variant`` with ``seed``: reused, resumed or trained now.
+
+    ``report`` gets one line saying which, before the work starts (e.g. for a log).
 
     Raises:
         ConfigError, CacheError, CheckpointError: from the training.
@@ -171,12 +175,16 @@ def train_or_reuse(
     run_dir = runs_root / variant.name / f"seed{seed}-{fp[:10]}"
     done = run_dir / DONE_NAME
     best = run_dir / "best.safetensors"
+    say = report or (lambda line: None)
+    what = f"{variant.name} seed {seed}"
     if done.is_file() and best.is_file():
+        say(f"{what}: reused {run_dir}")
         return TrainedRun(variant, seed, run_dir, best, fp, reused=True)
     record: dict[str, Any] = {"variant": variant.name, "seed": seed, "fingerprint": fp}
     if (run_dir / CKPT_DIR / LAST_CKPT).is_file():
         if (run_dir / CONTINUED_NAME).is_file():  # a continuation interrupted: still one
             record["continued_from"] = (run_dir / CONTINUED_NAME).read_text().strip()
+        say(f"{what}: resuming the interrupted run {run_dir}")
         resume(run_dir)
     else:
         if run_dir.exists():  # an attempt that stopped before its first checkpoint
@@ -186,9 +194,15 @@ def train_or_reuse(
             runs_root / variant.name, seed, to_dict(config), data_summary, teacher_fp, DONE_NAME
         )
         if earlier is None:
+            say(f"{what}: training {run_dir}")
             train(config, run_dir)
         else:
             record["continued_from"] = earlier.source.name
+            source = f"{earlier.source} ({earlier.epochs_trained} epochs)"
+            if earlier.finished:
+                say(f"{what}: copied from {source}, which stopped where these settings stop")
+            else:
+                say(f"{what}: continuing {source} with the new ceiling or patience")
             _copy_run(earlier.source, run_dir, config, done=record if earlier.finished else None)
             if earlier.finished:
                 return TrainedRun(variant, seed, run_dir, best, fp, reused=False)
