@@ -69,8 +69,10 @@ def cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_cache(tmp_path_factory.mktemp("extension"))
 
 
-def _schedule(*settings: str) -> Schedule:
-    return Schedule(quick=True, accelerator="cpu", settings=("trainer.patience=0", *settings))
+def _schedule(*settings: str, patience: int = 0) -> Schedule:
+    return Schedule(
+        quick=True, accelerator="cpu", settings=(f"trainer.patience={patience}", *settings)
+    )
 
 
 def _train(cache: Path, root: Path, schedule: Schedule, seed: int = 0, log: list | None = None):
@@ -90,12 +92,14 @@ def _weights(path: Path) -> dict:
     return load_file(str(path))
 
 
+@pytest.mark.parametrize("patience", [0, 3], ids=["no early stopping", "patience 3"])
 def test_a_higher_ceiling_continues_the_finished_run_and_equals_a_fresh_run(
-    cache: Path, tmp_path: Path
+    cache: Path, tmp_path: Path, patience: int
 ) -> None:
-    short = _train(cache, tmp_path / "runs", _schedule())  # the quick schedule: 2 epochs
+    # the quick schedule: 2 epochs (one MSE, one NLL); patience 3 is not used up in them
+    short = _train(cache, tmp_path / "runs", _schedule(patience=patience))
     source_best = short.checkpoint.read_bytes()
-    longer = _schedule("trainer.epochs=3")
+    longer = _schedule("trainer.epochs=3", patience=patience)
     log: list[str] = []
     continued = _train(cache, tmp_path / "runs", longer, log=log)
     assert log == [
