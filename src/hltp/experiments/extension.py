@@ -105,7 +105,7 @@ def find_continuation(
     Unreadable candidates are skipped.
     """
     from hltp.errors import CheckpointError, ConfigError
-    from hltp.experiments.runs import fingerprint
+    from hltp.experiments.fingerprints import fingerprint
     from hltp.training.config import load_config, to_dict
     from hltp.training.run_dir import CKPT_DIR, CONFIG_NAME, LAST_CKPT, training_progress
 

@@ -30,9 +30,9 @@ from typing import Any
 
 from hltp.errors import ConfigError
 from hltp.experiments.extension import find_continuation
+from hltp.experiments.fingerprints import fingerprint
 from hltp.experiments.specs import TEACHER, Variant
 from hltp.io import write_text
-from hltp.samples.cache import data_identity
 
 DONE_NAME = "experiment-run.json"
 CONTINUED_NAME = "continued-from.txt"
@@ -122,20 +122,6 @@ class TrainedRun:
     checkpoint: Path
     fingerprint: str
     reused: bool
-
-
-def fingerprint(
-    config_dict: dict[str, Any], data_summary: dict[str, Any], teacher_fp: str | None
-) -> str:
-    """A 16-hex-digit hash of a training config on some data (see the module docstring)."""
-    config = json.loads(json.dumps(config_dict, default=str))
-    config["data"] = {**config["data"], "cache": None}
-    config["distill"] = {**config["distill"], "teacher": teacher_fp}
-    config["trainer"] = {**config["trainer"], "progress_bar": None}
-    text = json.dumps(
-        {"config": config, "data": data_identity(data_summary)}, sort_keys=True, default=str
-    )
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def train_or_reuse(
