@@ -147,8 +147,7 @@ def test_a_run_stopped_where_the_new_settings_stop_is_copied_not_trained(
     import torch
 
     root = tmp_path / "runs"
-    patience = ("trainer.patience=2",)
-    earlier = _train(cache, root, Schedule(quick=True, accelerator="cpu", settings=patience))
+    earlier = _train(cache, root, _schedule(patience=2))
     # a run stopped by its patience: the early stopper's count set to the patience used up
     last = earlier.run_dir / "checkpoints" / "last.ckpt"
     state = torch.load(last, map_location="cpu", weights_only=True)
@@ -157,7 +156,7 @@ def test_a_run_stopped_where_the_new_settings_stop_is_copied_not_trained(
     torch.save(state, last)
     assert training_progress(last) == (2, 2)
     sessions = (earlier.run_dir / "sessions.jsonl").read_text()
-    higher = Schedule(quick=True, accelerator="cpu", settings=(*patience, "trainer.epochs=5"))
+    higher = _schedule("trainer.epochs=5", patience=2)
     log: list[str] = []
     copied = _train(cache, root, higher, log=log)
     assert log == [
@@ -170,9 +169,7 @@ def test_a_run_stopped_where_the_new_settings_stop_is_copied_not_trained(
     assert copied.checkpoint.read_bytes() == earlier.checkpoint.read_bytes()
     assert "epochs: 5" in (copied.run_dir / "config.yaml").read_text()
     # a longer patience than the one used up continues it
-    longer = Schedule(
-        quick=True, accelerator="cpu", settings=("trainer.patience=3", "trainer.epochs=3")
-    )
+    longer = _schedule("trainer.epochs=3", patience=3)
     continued = _train(cache, root, longer)
     assert json.loads((continued.run_dir / DONE_NAME).read_text())["continued_from"] in {
         earlier.run_dir.name,
@@ -180,8 +177,6 @@ def test_a_run_stopped_where_the_new_settings_stop_is_copied_not_trained(
     }
     assert training_progress(continued.run_dir / "checkpoints" / "last.ckpt")[0] == 3
     # a shorter one is trained afresh
-    shorter = Schedule(
-        quick=True, accelerator="cpu", settings=("trainer.patience=1", "trainer.epochs=5")
-    )
+    shorter = _schedule("trainer.epochs=5", patience=1)
     afresh = _train(cache, root, shorter)
     assert "continued_from" not in json.loads((afresh.run_dir / DONE_NAME).read_text())

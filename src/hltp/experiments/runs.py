@@ -185,13 +185,12 @@ def train_or_reuse(
         else:
             record["continued_from"] = earlier.source.name
             source = f"{earlier.source} ({earlier.epochs_trained} epochs)"
-            if earlier.finished:
+            if earlier.finished:  # its marker goes in with the copy: nothing left to resume
                 say(f"{what}: copied from {source}, which stopped where these settings stop")
-            else:
-                say(f"{what}: continuing {source} with the new ceiling or patience")
-            _copy_run(earlier.source, run_dir, config, done=record if earlier.finished else None)
-            if earlier.finished:
+                _copy_run(earlier.source, run_dir, config, done=record)
                 return TrainedRun(variant, seed, run_dir, best, fp, reused=False)
+            say(f"{what}: continuing {source} with the new ceiling or patience")
+            _copy_run(earlier.source, run_dir, config, done=None)
             resume(run_dir)
     write_text(done, json.dumps(record, indent=2) + "\n")
     return TrainedRun(variant, seed, run_dir, best, fp, reused=False)

@@ -17,6 +17,7 @@ A run directory holds::
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -65,8 +66,9 @@ def remove_run(run_dir: Path, *, keep_folder: bool) -> None:
             entry.unlink(missing_ok=True)
 
 
-def check_resumable(last: Path) -> None:
-    """``last`` is a readable Lightning training checkpoint (loaded as plain data only).
+def check_resumable(last: Path) -> dict[str, Any]:
+    """``last`` is a readable Lightning training checkpoint (loaded as plain data only,
+    memory-mapped); returns its state.
 
     Raises:
         CheckpointError: the file is corrupt, truncated or not a training checkpoint.
@@ -84,6 +86,7 @@ def check_resumable(last: Path) -> None:
             f"{last}: not a Lightning training checkpoint (expected the keys "
             f"{', '.join(sorted(needed))})"
         )
+    return state
 
 
 def training_progress(last: Path) -> tuple[int, int]:
@@ -95,8 +98,7 @@ def training_progress(last: Path) -> tuple[int, int]:
     Raises:
         CheckpointError: the file is not a readable training checkpoint.
     """
-    check_resumable(last)
-    state = torch.load(last, map_location="cpu", weights_only=True, mmap=True)
+    state = check_resumable(last)
     try:
         epochs = int(state["loops"]["fit_loop"]["epoch_progress"]["current"]["processed"])
     except (KeyError, TypeError):
