@@ -40,6 +40,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "plot",
     "demo",
     "experiment",
+    "runs",
     "info",
 )
 """Subcommand modules of :mod:`hltp.cli`, in help order; missing ones are skipped."""

@@ -26,10 +26,11 @@ copied as it is.
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from hltp.training.run_status import effective_patience, stop_rule
 
 EXTENDED_FIELDS = ("epochs", "patience")
 """The ``trainer`` fields an earlier run may differ in."""
@@ -50,14 +51,6 @@ class Continuation:
     finished: bool
 
 
-def effective_patience(trainer: dict[str, Any]) -> float:
-    """The validations without improvement that stop a run (inf: early stopping is off,
-    ``patience`` 0 or no validation)."""
-    if int(trainer["patience"]) <= 0 or trainer.get("limit_val_batches") == 0:
-        return math.inf
-    return float(trainer["patience"])
-
-
 def continuation_kind(
     old: dict[str, Any], new: dict[str, Any], epochs_trained: int, epochs_without_improvement: int
 ) -> str | None:
@@ -73,11 +66,9 @@ def continuation_kind(
         does not give the new run).
     """
     old_patience, new_patience = effective_patience(old), effective_patience(new)
-    at_ceiling = epochs_trained >= int(old["epochs"])
-    stopped_by_patience = epochs_without_improvement >= old_patience
     if new_patience < old_patience or epochs_trained > int(new["epochs"]):
         return None
-    if not (at_ceiling or stopped_by_patience):
+    if stop_rule(old, epochs_trained, epochs_without_improvement) is None:
         return None  # max_steps or max_time stopped it; the new run would stop there too
     if epochs_trained >= int(new["epochs"]) or epochs_without_improvement >= new_patience:
         return "finished"

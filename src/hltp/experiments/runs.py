@@ -33,11 +33,9 @@ from hltp.experiments.extension import find_continuation
 from hltp.experiments.fingerprints import fingerprint
 from hltp.experiments.specs import TEACHER, Variant
 from hltp.io import write_text
+from hltp.training.run_dir import CONTINUED_NAME
 
 DONE_NAME = "experiment-run.json"
-CONTINUED_NAME = "continued-from.txt"
-"""In a run continued from another (:mod:`hltp.experiments.extension`): that run's folder name."""
-
 QUICK_OVERRIDES: tuple[str, ...] = (
     "data.batch_size=16",
     "data.eval_batch_size=64",

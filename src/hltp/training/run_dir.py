@@ -16,17 +16,27 @@ A run directory holds::
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from hltp.errors import CheckpointError, ConfigError
 from hltp.io import atomic_path
 
+if TYPE_CHECKING:
+    import pandas as pd
+
 CONFIG_NAME = "config.yaml"
 CKPT_DIR = "checkpoints"
 LAST_CKPT = "last.ckpt"
+METRICS_LOG = Path("logs") / "metrics.csv"
+EARLIER_LOG = Path("logs") / ".metrics.before-resume.csv"
+"""Where a resumed session sets the earlier sessions' rows aside while it runs."""
+CONTINUED_NAME = "continued-from.txt"
+"""In a run that ``hltp experiment`` continued from another (:mod:`hltp.experiments.extension`):
+that run's folder name."""
 CURVES_NAME = "loss_curves.png"
 
 
@@ -89,41 +99,75 @@ def check_resumable(last: Path) -> dict[str, Any]:
     return state
 
 
-def training_progress(last: Path) -> tuple[int, int]:
-    """``(epochs trained, validations without improvement)`` saved in a training checkpoint.
+@dataclass(frozen=True)
+class CheckpointProgress:
+    """What a training checkpoint says of its run.
 
-    The count is the early stopper's (:class:`~hltp.training.callbacks.FinalPhaseEarlyStopping`;
-    0 where the run had none).
-
-    Raises:
-        CheckpointError: the file is not a readable training checkpoint.
+    Attributes:
+        epochs_trained: epochs completed.
+        epochs_without_improvement: the early stopper's count
+            (:class:`~hltp.training.callbacks.FinalPhaseEarlyStopping`; 0 where the run had none).
+        global_step: optimiser steps taken.
+        train_seconds: training time (s) by Lightning's ``Timer`` (0 where the run had none).
     """
-    state = check_resumable(last)
+
+    epochs_trained: int
+    epochs_without_improvement: int
+    global_step: int
+    train_seconds: float
+
+
+def checkpoint_progress(state: dict[str, Any]) -> CheckpointProgress:
+    """The progress saved in a loaded Lightning training checkpoint ``state``."""
     try:
         epochs = int(state["loops"]["fit_loop"]["epoch_progress"]["current"]["processed"])
     except (KeyError, TypeError):
         epochs = int(state["epoch"]) + 1
-    wait = 0
+    wait, seconds = 0, 0.0
     for key, value in (state.get("callbacks") or {}).items():
-        if str(key).startswith("FinalPhaseEarlyStopping") and isinstance(value, dict):
+        if not isinstance(value, dict):
+            continue
+        if str(key).startswith("FinalPhaseEarlyStopping"):
             wait = int(value.get("wait_count", 0))
-    return epochs, wait
+        elif str(key).startswith("Timer"):
+            seconds = float((value.get("time_elapsed") or {}).get("train", 0.0))
+    return CheckpointProgress(epochs, wait, int(state.get("global_step", 0)), seconds)
+
+
+def training_progress(last: Path) -> tuple[int, int]:
+    """``(epochs trained, validations without improvement)`` saved in a training checkpoint.
+
+    Raises:
+        CheckpointError: the file is not a readable training checkpoint.
+    """
+    progress = checkpoint_progress(check_resumable(last))
+    return progress.epochs_trained, progress.epochs_without_improvement
+
+
+def merged_log(earlier: pd.DataFrame, current: pd.DataFrame) -> pd.DataFrame:
+    """The rows of an interrupted session's log (``earlier``) before the resumed session's
+    (``current``), then ``current``.
+
+    Rows of ``earlier`` from the resumed epoch onwards at or past the first resumed step are
+    dropped (the resumed session logged them again).
+    """
+    import pandas as pd
+
+    old = earlier
+    if len(current) and {"step", "epoch"} <= set(old.columns) & set(current.columns):
+        first_step, first_epoch = current["step"].min(), current["epoch"].min()
+        old = old[(old["step"] < first_step) | (old["epoch"] < first_epoch)]
+    return pd.concat([old, current], ignore_index=True)
 
 
 def merge_resumed_log(earlier: Path, current: Path) -> None:
-    """Prepend the rows an interrupted run logged before its last checkpoint to ``current``.
-
-    Rows of ``earlier`` from the resumed epoch onwards at or past the first resumed step are
-    dropped (the resumed run logged them again). ``earlier`` is removed afterwards.
-    """
+    """Prepend the rows an interrupted run logged before its last checkpoint to ``current``
+    (:func:`merged_log`); ``earlier`` is removed afterwards."""
     import pandas as pd
 
     old = pd.read_csv(earlier)
     new = pd.read_csv(current) if current.is_file() else old.iloc[:0]
-    if len(new) and {"step", "epoch"} <= set(old.columns) and {"step", "epoch"} <= set(new.columns):
-        first_step, first_epoch = new["step"].min(), new["epoch"].min()
-        old = old[(old["step"] < first_step) | (old["epoch"] < first_epoch)]
-    merged = pd.concat([old, new], ignore_index=True)
+    merged = merged_log(old, new)
     with atomic_path(current, suffix=".csv") as tmp:
         merged.to_csv(tmp, index=False)
     earlier.unlink()

@@ -51,7 +51,9 @@ from hltp.training.run_dir import (
     CKPT_DIR,
     CONFIG_NAME,
     CURVES_NAME,
+    EARLIER_LOG,
     LAST_CKPT,
+    METRICS_LOG,
     check_new_run_dir,
     check_resumable,
     merge_resumed_log,
@@ -229,8 +231,7 @@ def _fit(
     data = _data_module(config, config.data.cache)
     summary = _data_summary(data.summary)
     module = module_for(config, teacher=teacher)
-    metrics_csv = run_dir / "logs" / "metrics.csv"
-    earlier_log = run_dir / "logs" / ".metrics.before-resume.csv"
+    metrics_csv, earlier_log = run_dir / METRICS_LOG, run_dir / EARLIER_LOG
     if ckpt_path is not None and metrics_csv.is_file() and not _is_launched_child():
         if earlier_log.is_file():  # left by a resumed run that stopped before its merge
             merge_resumed_log(earlier_log, metrics_csv)
