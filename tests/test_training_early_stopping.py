@@ -8,7 +8,8 @@ import pytest
 import torch
 from lightning.pytorch.trainer.states import TrainerFn
 
-from hltp.training.callbacks import MONITOR, FinalPhaseEarlyStopping
+from hltp.training.callbacks import FinalPhaseEarlyStopping
+from hltp.training.config import MONITOR
 
 
 class _Strategy:

@@ -4,8 +4,9 @@ For a long experiment (``hltp experiment ... --out OUT``, runs in ``OUT/runs``) 
 ``hltp train --out RUN``: the kind and seed, epochs trained against the ceiling, the best
 validation RMSE (mean of the 1-5 s horizons, m) and its epoch, the early stopper's count
 against the patience, and whether the run is finished (which rule stopped it) or unfinished
-(still training, or interrupted: the age of its last checkpoint tells which). Nothing is
-loaded but the config, the training checkpoint's counters and the CSV log.
+(still training, or interrupted: the age of its last checkpoint tells which). No model is
+built (:mod:`hltp.training.run_status` says what is read). The table names each run by its
+path below DIR; ``--json`` gives absolute paths.
 """
 
 from __future__ import annotations
@@ -24,11 +25,12 @@ if TYPE_CHECKING:
 
 STOPPED_BY_TEXT: dict[str, str] = {
     "patience": "finished: patience used up",
+    "non_finite": "finished: validation not finite",
     "ceiling": "finished: ceiling reached",
     "max_steps": "finished: step limit reached",
     "max_time": "finished: time budget used",
 }
-"""How :data:`hltp.training.run_status.STOP_RULES` print."""
+"""How each of :data:`hltp.training.run_status.STOP_RULES` prints."""
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -72,13 +74,21 @@ def _state(status: RunStatus) -> str:
     return text
 
 
+def run_name(run_dir: Path, root: Path) -> str:
+    """How the table names ``run_dir``: its path below ``root``, or its folder's name where it
+    is ``root`` itself (``hltp runs .`` inside a run)."""
+    if run_dir == root:
+        return root.resolve().name
+    return str(run_dir.relative_to(root))
+
+
 def table_lines(statuses: list[RunStatus], root: Path) -> list[str]:
     """The aligned text table of ``statuses`` (:class:`~hltp.training.run_status.RunStatus`),
-    run folders relative to ``root``."""
+    run folders named by :func:`run_name`."""
     header = ("run", "kind", "seed", "epochs", "best val (m)", "at epoch", "wait", "state")
     rows = [header]
     for s in statuses:
-        name = str(s.run_dir.relative_to(root)) if s.run_dir != root else s.run_dir.name
+        name = run_name(s.run_dir, root)
         patience = "-" if math.isinf(s.patience) else str(int(s.patience))
         rows.append(
             (
@@ -104,24 +114,28 @@ def run(args: argparse.Namespace) -> int:
     from hltp.training.run_status import find_run_dirs, read_run_status
 
     root = Path(args.dir)
-    if not root.is_dir():
+    if not root.exists():
         raise ConfigError(f"{root}: no such folder (expected a run directory or a folder of runs)")
+    if not root.is_dir():
+        raise ConfigError(f"{root}: not a folder (expected a run directory or a folder of runs)")
     run_dirs = find_run_dirs(root)
     if not run_dirs:
         raise ConfigError(
             f"{root}: no training runs found (a run directory holds config.yaml and "
             "checkpoints/ or logs/)"
         )
-    statuses, problems = [], []
+    statuses = []
     for run_dir in run_dirs:
         try:
             statuses.append(read_run_status(run_dir))
-        except (ConfigError, CheckpointError) as exc:
-            problems.append(f"hltp runs: warning: skipped {run_dir}: {exc}")
+        except (ConfigError, CheckpointError, OSError, ValueError) as exc:
+            # ValueError: pandas' parser errors, e.g. a log caught while the logger rewrites it
+            detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            print(f"hltp runs: warning: skipped {run_dir}: {detail}", file=sys.stderr)
+    if not statuses:
+        raise ConfigError(f"{root}: none of its {len(run_dirs)} runs could be read (see above)")
     if args.json:
-        print(json.dumps([s.as_dict() for s in statuses], indent=2))
+        print(json.dumps([s.as_dict() for s in statuses], indent=2, allow_nan=False))
     else:
         print("\n".join(table_lines(statuses, root)))
-    for line in problems:
-        print(line, file=sys.stderr)
-    return 0 if statuses else 2
+    return 0

@@ -33,7 +33,7 @@ from hltp.experiments.extension import find_continuation
 from hltp.experiments.fingerprints import fingerprint
 from hltp.experiments.specs import TEACHER, Variant
 from hltp.io import write_text
-from hltp.training.run_dir import CONTINUED_NAME
+from hltp.training.run_dir import CONTINUED_NAME, PARTIAL_SUFFIX
 
 DONE_NAME = "experiment-run.json"
 QUICK_OVERRIDES: tuple[str, ...] = (
@@ -203,7 +203,7 @@ def _copy_run(source: Path, run_dir: Path, config: Any, *, done: dict[str, Any] 
     from hltp.training.run_dir import CONFIG_NAME
     from hltp.training.teacher_outputs import OUTPUTS_DIR
 
-    partial = run_dir.with_name(f".{run_dir.name}.partial")
+    partial = run_dir.with_name(f".{run_dir.name}{PARTIAL_SUFFIX}")
     shutil.rmtree(partial, ignore_errors=True)
     skipped = (DONE_NAME,) if done is not None else (DONE_NAME, OUTPUTS_DIR)
     shutil.copytree(source, partial, ignore=shutil.ignore_patterns(*skipped))

@@ -13,10 +13,8 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from hltp.io import atomic_path
 from hltp.training.checkpoint import BEST_NAME, LAST_NAME, save_checkpoint
-from hltp.training.config import TrainConfig, to_dict
+from hltp.training.config import MONITOR, TrainConfig, to_dict
 from hltp.training.run_dir import CKPT_DIR, LAST_CKPT
-
-MONITOR = "val/rmse_horizons"
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -98,9 +96,9 @@ class BestCheckpoint(_ExportingCheckpoint):
 class LastCheckpoint(_ExportingCheckpoint):
     """``checkpoints/last.ckpt`` + ``last.safetensors`` after every validation and every
     ``every_n_steps`` optimiser steps (0: epoch ends only). When training stops between
-    those (``max_steps``), ``last.safetensors`` is still refreshed at the end, but not
-    ``last.ckpt``: Lightning would treat a checkpoint taken there as the end of the epoch and
-    a resumed run would skip the rest of it.
+    those (``max_steps``), ``last.safetensors`` is still refreshed at the end, and the
+    end-of-epoch save inherited from ``ModelCheckpoint`` writes ``last.ckpt`` there; a resume
+    continues the cut epoch at its next batch.
 
     No step checkpoint is taken on an epoch's last batch: the save after that epoch's
     validation would then be skipped as the same step, and the checkpoint would stand for

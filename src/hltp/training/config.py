@@ -166,6 +166,10 @@ Precision = Literal[
 """Lightning's precision settings."""
 
 
+MONITOR = "val/rmse_horizons"
+"""The validation metric that picks ``best.safetensors`` and that early stopping watches (m)."""
+
+
 @dataclass
 class TrainerSection:
     """Lightning Trainer settings.
@@ -205,6 +209,11 @@ class TrainerSection:
     progress_bar: bool = True
     patience: int = 4
     max_time_min: float | None = None
+
+    @property
+    def early_stopping(self) -> bool:
+        """Whether validation can end the run: a patience, and batches to validate on."""
+        return self.patience > 0 and self.limit_val_batches != 0
 
 
 @dataclass
@@ -380,9 +389,8 @@ def schedule_warnings(config: TrainConfig) -> list[str]:
     cycles, docs/results).
     """
     t, o = config.trainer, config.optim
-    early_stopping = t.patience > 0 and t.limit_val_batches != 0
     restarts_within_run = t.epochs > config.loss.pretrain_epochs and t.epochs > o.restart_epochs
-    if early_stopping and restarts_within_run and t.patience < o.restart_epochs:
+    if t.early_stopping and restarts_within_run and t.patience < o.restart_epochs:
         return [
             f"trainer.patience={t.patience} is shorter than optim.restart_epochs="
             f"{o.restart_epochs}, the cosine cycle: validation usually gets worse for an epoch "

@@ -16,13 +16,12 @@ import torch
 from lightning.pytorch.loggers import CSVLogger, Logger
 
 from hltp.training.callbacks import (
-    MONITOR,
     AtomicCheckpointIO,
     BestCheckpoint,
     FinalPhaseEarlyStopping,
     LastCheckpoint,
 )
-from hltp.training.config import TrainConfig
+from hltp.training.config import MONITOR, TrainConfig
 from hltp.training.progress import progress_bar_for
 
 
@@ -56,7 +55,7 @@ def build_trainer(config: TrainConfig, run_dir: Path, data_summary: dict[str, An
     ]
     if t.progress_bar:
         callbacks.append(progress_bar_for())  # a bar on a terminal, else lines
-    if t.patience > 0 and t.limit_val_batches != 0:
+    if t.early_stopping:
         # validation decides the epochs; trainer.epochs is the ceiling
         # checked after each validation only; a run that ends before its first validation
         # (max_steps under an epoch) has nothing to stop on and is not an error

@@ -34,6 +34,9 @@ LAST_CKPT = "last.ckpt"
 METRICS_LOG = Path("logs") / "metrics.csv"
 EARLIER_LOG = Path("logs") / ".metrics.before-resume.csv"
 """Where a resumed session sets the earlier sessions' rows aside while it runs."""
+PARTIAL_SUFFIX = ".partial"
+"""The suffix of a run folder being copied into place (``hltp experiment``: ``.NAME.partial``,
+renamed to ``NAME`` once whole)."""
 CONTINUED_NAME = "continued-from.txt"
 """In a run that ``hltp experiment`` continued from another (:mod:`hltp.experiments.extension`):
 that run's folder name."""
@@ -109,12 +112,20 @@ class CheckpointProgress:
             (:class:`~hltp.training.callbacks.FinalPhaseEarlyStopping`; 0 where the run had none).
         global_step: optimiser steps taken.
         train_seconds: training time (s) by Lightning's ``Timer`` (0 where the run had none).
+        early_stop: why the early stopper ended the run in its last epoch: ``"patience"``
+            or ``"non_finite"`` (the monitored metric was NaN or infinite), else None.
     """
 
     epochs_trained: int
     epochs_without_improvement: int
     global_step: int
     train_seconds: float
+    early_stop: str | None = None
+
+
+EARLY_STOP_REASONS: dict[int, str] = {3: "patience", 4: "non_finite"}
+"""Lightning's ``EarlyStoppingReason`` values (PATIENCE_EXHAUSTED, NON_FINITE_METRIC) that an
+hltp run can stop by, as :attr:`CheckpointProgress.early_stop` names them."""
 
 
 def checkpoint_progress(state: dict[str, Any]) -> CheckpointProgress:
@@ -123,15 +134,19 @@ def checkpoint_progress(state: dict[str, Any]) -> CheckpointProgress:
         epochs = int(state["loops"]["fit_loop"]["epoch_progress"]["current"]["processed"])
     except (KeyError, TypeError):
         epochs = int(state["epoch"]) + 1
-    wait, seconds = 0, 0.0
+    wait, seconds, early_stop = 0, 0.0, None
     for key, value in (state.get("callbacks") or {}).items():
         if not isinstance(value, dict):
             continue
         if str(key).startswith("FinalPhaseEarlyStopping"):
             wait = int(value.get("wait_count", 0))
+            # the reason counts only for this checkpoint's last epoch: a run resumed after
+            # it stopped keeps the old reason in its state while it trains on
+            if int(value.get("stopped_epoch", -1)) == epochs - 1:
+                early_stop = EARLY_STOP_REASONS.get(int(value.get("stopping_reason", 0)))
         elif str(key).startswith("Timer"):
             seconds = float((value.get("time_elapsed") or {}).get("train", 0.0))
-    return CheckpointProgress(epochs, wait, int(state.get("global_step", 0)), seconds)
+    return CheckpointProgress(epochs, wait, int(state.get("global_step", 0)), seconds, early_stop)
 
 
 def training_progress(last: Path) -> tuple[int, int]:

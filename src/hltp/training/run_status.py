@@ -1,35 +1,35 @@
-"""Where a run directory stands, read from its files without loading a model: what
+"""Where a run directory stands, read from its files without building a model: what
 ``hltp runs`` prints.
 
-A run's state is in three files of its directory (:mod:`hltp.training.run_dir`):
-``config.yaml`` (kind, seed, the ceiling ``trainer.epochs``, ``trainer.patience``, the step
-and time limits), ``checkpoints/last.ckpt`` (the epochs trained, the early stopper's count,
-the steps and the training time so far) and ``logs/metrics.csv`` (one ``val/rmse_horizons``
-per validation; while a resumed session runs, its earlier rows are in
+A run's state is in its directory (:mod:`hltp.training.run_dir`): ``config.yaml`` (kind,
+seed, the ceiling ``trainer.epochs``, ``trainer.patience``, the step and time limits),
+``checkpoints/last.ckpt`` (unpickled as plain data, memory-mapped: the epochs trained, the
+early stopper's count and reason, the steps and the training time so far) and
+``logs/metrics.csv`` (one ``val/rmse_horizons`` per
+validation; while a resumed session runs, the earlier sessions' rows are in
 ``logs/.metrics.before-resume.csv`` and are read from there).
 
-A run is *finished* when one of its stopping rules holds in its last checkpoint: the
-patience used up, the ceiling reached, ``trainer.max_steps`` steps or
-``trainer.max_time_min`` of training. Otherwise it is *unfinished*: still training, or
-interrupted (``hltp train KIND --out RUN --resume`` continues it); the age of its last
+A run is *finished* when one of its stopping rules holds at its last checkpoint: the
+patience used up, the monitored metric not finite, the ceiling reached, ``trainer.max_steps``
+steps or ``trainer.max_time_min`` of training. Otherwise it is *unfinished*: still training,
+or interrupted (``hltp train KIND --out RUN --resume`` continues it); the age of its last
 checkpoint tells which.
 """
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import pandas as pd
 
-from hltp.errors import CheckpointError, ConfigError
-from hltp.training.callbacks import MONITOR
-from hltp.training.checkpoint import LAST_NAME, read_header
-from hltp.training.config import load_config, to_dict
+from hltp.errors import ConfigError
+from hltp.training.config import MONITOR, TrainerSection, load_config, to_dict
 from hltp.training.run_dir import (
     CKPT_DIR,
     CONFIG_NAME,
@@ -37,31 +37,34 @@ from hltp.training.run_dir import (
     EARLIER_LOG,
     LAST_CKPT,
     METRICS_LOG,
+    PARTIAL_SUFFIX,
     CheckpointProgress,
     check_resumable,
     checkpoint_progress,
     merged_log,
 )
 
-STOP_RULES = ("patience", "ceiling", "max_steps", "max_time")
+StopRule = Literal["patience", "non_finite", "ceiling", "max_steps", "max_time"]
+STOP_RULES: tuple[StopRule, ...] = ("patience", "non_finite", "ceiling", "max_steps", "max_time")
 """The values of :attr:`RunStatus.stopped_by`, in the order they are checked."""
 
 
-def effective_patience(trainer: dict[str, Any]) -> float:
-    """The validations without improvement that stop a run (inf: early stopping is off,
-    ``patience`` 0 or no validation)."""
-    if int(trainer["patience"]) <= 0 or trainer.get("limit_val_batches") == 0:
-        return math.inf
-    return float(trainer["patience"])
+def effective_patience(trainer: Mapping[str, Any]) -> float:
+    """The validations without improvement that stop a run with the ``trainer`` settings (a
+    config's ``trainer`` section; inf where early stopping is off:
+    :attr:`~hltp.training.config.TrainerSection.early_stopping`)."""
+    section = TrainerSection(**trainer)
+    return float(section.patience) if section.early_stopping else math.inf
 
 
 def stop_rule(
-    trainer: dict[str, Any],
+    trainer: Mapping[str, Any],
     epochs_trained: int,
     epochs_without_improvement: int,
     global_step: int = 0,
     train_seconds: float = 0.0,
-) -> str | None:
+    early_stop: str | None = None,
+) -> StopRule | None:
     """The first stopping rule of ``trainer`` (a config's ``trainer`` section) that holds for
     a run at this point, or None (the run would go on).
 
@@ -72,11 +75,15 @@ def stop_rule(
         epochs_without_improvement: the early stopper's count.
         global_step: optimiser steps taken.
         train_seconds: training time so far (s), Lightning's ``Timer``.
+        early_stop: the early stopper's own reason for stopping in the last epoch, where it
+            recorded one (:attr:`~hltp.training.run_dir.CheckpointProgress.early_stop`).
 
     Returns:
         One of :data:`STOP_RULES`, or None.
     """
-    if epochs_without_improvement >= effective_patience(trainer):
+    if early_stop == "non_finite":
+        return "non_finite"
+    if early_stop == "patience" or epochs_without_improvement >= effective_patience(trainer):
         return "patience"
     if epochs_trained >= int(trainer["epochs"]):
         return "ceiling"
@@ -90,9 +97,14 @@ def stop_rule(
 
 
 def validation_curve(run_dir: Path) -> pd.Series:
-    """The run's ``val/rmse_horizons`` (m) by epoch (0-based index), from its CSV log; rows
-    of an earlier session that a running resume has set aside are included. Empty where
-    nothing was validated yet."""
+    """The run's ``val/rmse_horizons`` (m) by epoch (0-based index; NaN where a validation
+    was not finite), from its CSV log, with the rows of earlier sessions that a running resume
+    has set aside. Empty where nothing was validated yet.
+
+    Raises:
+        OSError, ValueError: a log that cannot be read (pandas' parser errors are
+            ValueErrors), e.g. one caught while the logger rewrites it.
+    """
     run_dir = Path(run_dir)
     logs = [run_dir / name for name in (EARLIER_LOG, METRICS_LOG) if (run_dir / name).is_file()]
     frames = [pd.read_csv(path) for path in logs]
@@ -101,7 +113,10 @@ def validation_curve(run_dir: Path) -> pd.Series:
     log = merged_log(frames[0], frames[1]) if len(frames) == 2 else frames[0]
     if MONITOR not in log.columns or "epoch" not in log.columns:
         return pd.Series(dtype=float)
-    rows = log[log[MONITOR].notna()]
+    # a validation row has the monitor's column; Lightning writes a non-finite value as inf
+    # or nan, so the rows are picked by the validation-only column set, not by notna
+    validation_columns = [c for c in log.columns if c.startswith("val/")]
+    rows = log[log[validation_columns].notna().any(axis=1) & log["epoch"].notna()]
     return pd.Series(rows[MONITOR].to_numpy(float), index=rows["epoch"].to_numpy(int))
 
 
@@ -118,10 +133,10 @@ class RunStatus:
         epochs_ceiling: ``trainer.epochs``.
         epochs_without_improvement: the early stopper's count.
         patience: ``trainer.patience`` as it acts (inf: no early stopping).
-        best_epoch: the 1-based epoch of the lowest validation ``val/rmse_horizons``
-            (None before the first validation).
+        best_epoch: the 1-based epoch of the lowest finite validation ``val/rmse_horizons``
+            (None before the first).
         best_val_m: that value (m), the mean of the 1-5 s RMSEs on the validation split.
-        last_val_m: the latest validation's value (m).
+        last_val_m: the latest validation's value (m; NaN where it was not finite).
         stopped_by: the stopping rule that ended the run (:data:`STOP_RULES`), None while it
             is unfinished.
         checkpoint_age_s: seconds since ``last.ckpt`` was written (None without one).
@@ -139,7 +154,7 @@ class RunStatus:
     best_epoch: int | None
     best_val_m: float | None
     last_val_m: float | None
-    stopped_by: str | None
+    stopped_by: StopRule | None
     checkpoint_age_s: float | None
     continued_from: str | None
 
@@ -148,10 +163,15 @@ class RunStatus:
         return self.stopped_by is not None
 
     def as_dict(self) -> dict[str, Any]:
-        """Plain JSON-ready values (``patience`` None for no early stopping)."""
-        out = {k: getattr(self, k) for k in self.__dataclass_fields__}
-        out["run_dir"] = str(self.run_dir)
-        out["patience"] = None if math.isinf(self.patience) else int(self.patience)
+        """Strict-JSON values: ``run_dir`` absolute, a non-finite float (``patience`` without
+        early stopping, a NaN validation) None, and ``finished``."""
+        out: dict[str, Any] = {}
+        for item in dataclasses.fields(self):
+            value = getattr(self, item.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                value = None
+            out[item.name] = value
+        out["run_dir"] = str(self.run_dir.resolve())
         out["finished"] = self.finished
         return out
 
@@ -166,6 +186,8 @@ def read_run_status(run_dir: Path, *, now: float | None = None) -> RunStatus:
     Raises:
         ConfigError: ``config.yaml`` is missing or not a training config.
         CheckpointError: ``checkpoints/last.ckpt`` exists but cannot be read.
+        OSError, ValueError: a file of the run that cannot be read (see
+            :func:`validation_curve`).
     """
     run_dir = Path(run_dir)
     if not (run_dir / CONFIG_NAME).is_file():
@@ -173,6 +195,7 @@ def read_run_status(run_dir: Path, *, now: float | None = None) -> RunStatus:
     config = to_dict(load_config(run_dir / CONFIG_NAME))
     trainer = config["trainer"]
     last = run_dir / CKPT_DIR / LAST_CKPT
+    progress, age, stopped_by = CheckpointProgress(0, 0, 0, 0.0), None, None
     if last.is_file():
         progress = checkpoint_progress(check_resumable(last))
         age = (time.time() if now is None else now) - last.stat().st_mtime
@@ -180,13 +203,13 @@ def read_run_status(run_dir: Path, *, now: float | None = None) -> RunStatus:
             trainer,
             progress.epochs_trained,
             progress.epochs_without_improvement,
-            max(progress.global_step, _exported_step(run_dir)),
+            progress.global_step,
             progress.train_seconds,
+            progress.early_stop,
         )
-    else:
-        progress, age, stopped_by = CheckpointProgress(0, 0, 0, 0.0), None, None
     curve = validation_curve(run_dir)
-    best_epoch = None if curve.empty else int(curve.index[int(curve.to_numpy().argmin())]) + 1
+    finite = curve[curve.map(math.isfinite)]
+    best_epoch = None if finite.empty else int(finite.index[int(finite.to_numpy().argmin())]) + 1
     return RunStatus(
         run_dir=run_dir,
         kind=str(config["kind"]),
@@ -197,26 +220,12 @@ def read_run_status(run_dir: Path, *, now: float | None = None) -> RunStatus:
         epochs_without_improvement=progress.epochs_without_improvement,
         patience=effective_patience(trainer),
         best_epoch=best_epoch,
-        best_val_m=None if curve.empty else float(curve.min()),
+        best_val_m=None if finite.empty else float(finite.min()),
         last_val_m=None if curve.empty else float(curve.iloc[-1]),
         stopped_by=stopped_by,
         checkpoint_age_s=age,
         continued_from=_continued_from(run_dir),
     )
-
-
-def _exported_step(run_dir: Path) -> int:
-    """The optimiser step of ``last.safetensors`` (0 without it). A run stopped by
-    ``trainer.max_steps`` inside an epoch refreshes that file but not ``last.ckpt``
-    (:class:`~hltp.training.callbacks.LastCheckpoint`), so only this file shows the last step."""
-    path = run_dir / LAST_NAME
-    if not path.is_file():
-        return 0
-    try:
-        meta = json.loads(read_header(path).get("meta", "{}"))
-        return int(meta.get("training", {}).get("global_step", 0))
-    except (CheckpointError, ValueError, TypeError, AttributeError):
-        return 0
 
 
 def _continued_from(run_dir: Path) -> str | None:
@@ -226,20 +235,23 @@ def _continued_from(run_dir: Path) -> str | None:
     return path.read_text().strip() or None
 
 
+def is_run_dir(path: Path) -> bool:
+    """``path`` holds ``config.yaml`` and ``checkpoints/`` or ``logs/``."""
+    return (path / CONFIG_NAME).is_file() and (
+        (path / CKPT_DIR).is_dir() or (path / METRICS_LOG.parent).is_dir()
+    )
+
+
 def find_run_dirs(root: Path) -> list[Path]:
-    """``root`` if it is a run directory, else every run directory below it (sorted).
-
-    A run directory holds ``config.yaml`` and ``checkpoints/`` or ``logs/``; folders that
-    ``hltp experiment`` is still copying (``*.partial``) are left out.
-    """
-
-    def is_run(path: Path) -> bool:
-        return (path / CONFIG_NAME).is_file() and (
-            (path / CKPT_DIR).is_dir() or (path / "logs").is_dir()
-        )
-
+    """``root`` if it is a run directory (:func:`is_run_dir`), else every run directory below
+    it, sorted. Folders that ``hltp experiment`` is still copying (``.NAME.partial``) are left
+    out."""
     root = Path(root)
-    if is_run(root):
+    if is_run_dir(root):
         return [root]
-    found = [p.parent for p in root.rglob(CONFIG_NAME) if is_run(p.parent)]
-    return sorted(p for p in found if not any(part.endswith(".partial") for part in p.parts))
+    found = [p.parent for p in root.rglob(CONFIG_NAME) if is_run_dir(p.parent)]
+    return sorted(
+        p
+        for p in found
+        if not any(part.endswith(PARTIAL_SUFFIX) for part in p.relative_to(root).parts)
+    )

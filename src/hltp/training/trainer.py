@@ -28,7 +28,6 @@ import torch
 from hltp import __version__
 from hltp.errors import CheckpointError, ConfigError
 from hltp.training.callbacks import (
-    MONITOR,
     AtomicCheckpointIO,
     BestCheckpoint,
     LastCheckpoint,
@@ -37,6 +36,7 @@ from hltp.training.callbacks import (
 )
 from hltp.training.checkpoint import BEST_NAME, LAST_NAME
 from hltp.training.config import (
+    MONITOR,
     ScheduleWarning,
     TrainConfig,
     load_config,
