@@ -104,6 +104,17 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="an override for the teachers only, after --set, e.g. "
         "model.overrides.embed_size=64 (repeatable)",
     )
+    parser.add_argument(
+        "--train-only",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="MODELS",
+        help="train (or reuse) the experiment's models, or only these (comma-separated, e.g. "
+        "student-none,student-F), for every seed, and stop without evaluating or writing "
+        "tables; several processes can so share one --out (each its own models or seeds), "
+        "and the experiment run without it afterwards reuses their runs",
+    )
     parser.set_defaults(func=run)
 
 
@@ -173,6 +184,9 @@ def run(args: argparse.Namespace) -> int:
         + [part for value in args.settings for part in ("--set", value)]
         + [part for value in args.teacher_settings for part in ("--teacher-set", value)]
     )
+    train_only = None
+    if args.train_only is not None:
+        train_only = tuple(part.strip() for part in args.train_only.split(",") if part.strip())
     written = run_experiment(
         args.name,
         data=args.data,
@@ -183,7 +197,11 @@ def run(args: argparse.Namespace) -> int:
         split=args.split,
         transfer_data=args.transfer_data,
         teacher=args.teacher,
+        train_only=train_only,
     )
+    if train_only is not None:
+        print(f"hltp experiment {args.name}: trained (--train-only: no tables written)")
+        return 0
     print(f"hltp experiment {args.name}: done")
     for path in written:
         print(f"  {path}")

@@ -44,7 +44,7 @@ from hltp.experiments.runner import (
     train_variants,
     variant_results,
 )
-from hltp.experiments.specs import DISTILLATION, VARIANTS
+from hltp.experiments.specs import EXPERIMENT_MODELS, VARIANTS
 from hltp.experiments.tables import Table, write_tables
 from hltp.samples.dataset import SampleDataset
 
@@ -199,13 +199,13 @@ def _notes(seeds: int, given_teacher: bool) -> str:
 def distillation(ctx: Context) -> list[Path]:
     """The three students (without teacher, fixed weights, KDM) with constant velocity and
     the teacher as references: RMSE, paired differences, vehicle bootstrap, best of 9."""
-    runs = train_variants(ctx, DISTILLATION)
+    runs = train_variants(ctx, EXPERIMENT_MODELS["distillation"])
     rmse = Table(
         "RMSE per horizon, most likely mode, by distillation", ["model"], RMSE_COLUMNS, unit="m"
     )
     best = Table("RMSE per horizon, best of 9 modes", ["model"], RMSE_COLUMNS, unit="m")
     per_seed: dict[str, np.ndarray] = {}
-    for name in DISTILLATION:
+    for name in EXPERIMENT_MODELS["distillation"]:
         variant = VARIANTS[name]
         results = variant_results(ctx, runs, name, modes=(MOST_LIKELY, BEST_OF_9))
         per_seed[name] = np.array([rmse_row(r) for r in results])

@@ -17,13 +17,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from hltp.experiments.runner import Context, train_variants
-from hltp.experiments.specs import PARAMETRISATION
+from hltp.experiments.specs import EXPERIMENT_MODELS
 from hltp.experiments.variant_tables import write_here_and_there
 
 
 def parametrisation(ctx: Context) -> list[Path]:
     """The parametrisation tables, and the transfer table when ``ctx.transfer`` is set."""
-    runs = train_variants(ctx, PARAMETRISATION)
+    runs = train_variants(ctx, EXPERIMENT_MODELS["parametrisation"])
     notes = (
         "Every student is trained without a teacher (`distill.modulation: none`), with the "
         "same schedule and seeds; only the output parametrisation differs (docs/models.md: "
@@ -32,7 +32,7 @@ def parametrisation(ctx: Context) -> list[Path]:
     return write_here_and_there(
         ctx,
         runs,
-        PARAMETRISATION,
+        EXPERIMENT_MODELS["parametrisation"],
         stem="parametrisation",
         transfer_stem="transfer",
         notes=notes,

@@ -20,13 +20,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from hltp.experiments.runner import Context, train_variants
-from hltp.experiments.specs import ROBUSTNESS
+from hltp.experiments.specs import EXPERIMENT_MODELS
 from hltp.experiments.variant_tables import write_here_and_there
 
 
 def robustness(ctx: Context) -> list[Path]:
     """The robustness tables, and the transfer tables when ``ctx.transfer`` is set."""
-    runs = train_variants(ctx, ROBUSTNESS)
+    runs = train_variants(ctx, EXPERIMENT_MODELS["robustness"])
     notes = (
         "Every student is trained without a teacher (`distill.modulation: none`), with the "
         "same schedule and seeds; each row adds one change to the row above it "
@@ -36,7 +36,7 @@ def robustness(ctx: Context) -> list[Path]:
     return write_here_and_there(
         ctx,
         runs,
-        ROBUSTNESS,
+        EXPERIMENT_MODELS["robustness"],
         stem="robustness",
         transfer_stem="robustness_transfer",
         notes=notes,

@@ -29,7 +29,7 @@ from hltp.evaluation.modes import BEST_OF_9, EVALUATION_MODES, MODE_LABELS, MOST
 from hltp.experiments import figures
 from hltp.experiments.runs import Schedule, TrainedRun, given_teacher, train_or_reuse
 from hltp.experiments.specs import (
-    COMPONENTS,
+    EXPERIMENT_MODELS,
     MISSING_MODELS,
     MISSING_SETS,
     OBSERVATION,
@@ -265,7 +265,7 @@ def overall(ctx: Context) -> list[Path]:
     """Table II (models x RMSE at 1-5 s and AVG) and Table III (parameter counts)."""
     from hltp.models.registry import count_parameters
 
-    runs = train_variants(ctx, OVERALL)
+    runs = train_variants(ctx, EXPERIMENT_MODELS["overall"])
     rmse = Table("RMSE per horizon, most likely mode (Table II)", ["model"], RMSE_COLUMNS, unit="m")
     params = Table("Parameters (Table III)", ["model", "kind"], ["parameters"], decimals=0)
     for name in OVERALL:
@@ -284,14 +284,14 @@ def overall(ctx: Context) -> list[Path]:
 
 def components(ctx: Context) -> list[Path]:
     """Table IV a/b: the ablations A-F against the full student (G)."""
-    runs = train_variants(ctx, COMPONENTS)
+    runs = train_variants(ctx, EXPERIMENT_MODELS["components"])
     table = Table(
         "RMSE per horizon of the ablations, most likely mode (Table IV a/b)",
         ["method"],
         RMSE_COLUMNS,
         unit="m",
     )
-    for name in COMPONENTS:
+    for name in EXPERIMENT_MODELS["components"]:
         label = "G: full model (HLTP)" if name == "student" else VARIANTS[name].label
         table.add([label], [rmse_row(r) for r in variant_results(ctx, runs, name)])
     notes = (
@@ -306,7 +306,7 @@ def components(ctx: Context) -> list[Path]:
 
 def protocols(ctx: Context) -> list[Path]:
     """Most likely vs oracle vs best-of-9 RMSE for every model of ``overall``."""
-    runs = train_variants(ctx, OVERALL)
+    runs = train_variants(ctx, EXPERIMENT_MODELS["protocols"])
     table = Table(
         "RMSE per horizon and evaluation protocol", ["model", "protocol"], RMSE_COLUMNS, unit="m"
     )
@@ -328,7 +328,7 @@ def protocols(ctx: Context) -> list[Path]:
 def missing(ctx: Context) -> list[Path]:
     """Table IV d: the five missing-data test sets (steps a..b of the 16 removed, refilled
     linearly), evaluated with the models trained on complete histories (no retraining)."""
-    runs = train_variants(ctx, MISSING_MODELS)
+    runs = train_variants(ctx, EXPERIMENT_MODELS["missing"])
     table = Table(
         "RMSE per horizon with missing history, most likely mode (Table IV d)",
         ["model", "test set"],
@@ -366,7 +366,7 @@ def observation(ctx: Context) -> list[Path]:
     """Table IV c: the student trained and tested on T_obs = 4, 6, 8, 10, 12, 16 history steps,
     the most recent ones (ending now) and the initial ones (starting 3 s before now); one model
     per T_obs and window, the teacher shared."""
-    runs = train_variants(ctx, OBSERVATION + OBSERVATION_INITIAL)
+    runs = train_variants(ctx, EXPERIMENT_MODELS["observation"])
     table = Table(
         "RMSE per horizon by observed history steps and window, most likely mode (Table IV c)",
         ["T_obs", "history (s)", "window"],
@@ -423,7 +423,7 @@ def _swa_table(ctx: Context, runs: Runs, title: str, names: Sequence[str]) -> Ta
 
 def swa(ctx: Context) -> list[Path]:
     """Table V a/b: the student's SWA window strides and window sizes."""
-    runs = train_variants(ctx, SWA_STRIDE_NAMES + SWA_SIZE_NAMES)
+    runs = train_variants(ctx, EXPERIMENT_MODELS["swa"])
     tables = [
         _swa_table(
             ctx,
@@ -485,8 +485,15 @@ def run_experiment(
     split: str = "test",
     transfer_data: str | Path | None = None,
     teacher: str | Path | None = None,
+    train_only: Sequence[str] | None = None,
 ) -> list[Path]:
     """Run the experiment ``name`` on the sample cache ``data``; returns the files written.
+
+    ``train_only``: train (or reuse) these of the experiment's models and their teachers for
+    every seed, and stop: nothing is evaluated or written. Empty: all of its models. So
+    several processes can share the training of one ``out`` (each its own models or seeds; a
+    run is trained by one process at a time, :mod:`hltp.experiments.run_lock`); the
+    experiment run without it afterwards reuses what they trained.
 
     ``transfer_data``: a second cache the trained models are also evaluated on (its split
     ``split``); only the experiments in :data:`TRANSFER_EXPERIMENTS` take one.
@@ -538,4 +545,25 @@ def run_experiment(
         transfer_dir=transfer_dir,
         teacher=given,
     )
+    if train_only is not None:
+        train_variants(ctx, chosen_models(name, train_only))
+        return []
     return EXPERIMENTS[name](ctx)
+
+
+def chosen_models(name: str, wanted: Sequence[str]) -> tuple[str, ...]:
+    """The models of experiment ``name`` that ``--train-only`` names (all where ``wanted`` is
+    empty), checked against the experiment's models and the teachers they need.
+
+    Raises:
+        ConfigError: a name that is not one of them.
+    """
+    models = EXPERIMENT_MODELS[name]
+    allowed = [v.name for v in with_teachers(models)]
+    unknown = [n for n in wanted if n not in allowed]
+    if unknown:
+        raise ConfigError(
+            f"--train-only: {', '.join(unknown)}: not a model of the {name} experiment "
+            f"(its models: {', '.join(allowed)})"
+        )
+    return tuple(wanted) or models

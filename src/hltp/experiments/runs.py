@@ -31,6 +31,7 @@ from typing import Any
 from hltp.errors import ConfigError
 from hltp.experiments.extension import find_continuation
 from hltp.experiments.fingerprints import fingerprint
+from hltp.experiments.run_lock import run_lock
 from hltp.experiments.specs import TEACHER, Variant
 from hltp.io import write_text
 from hltp.training.run_dir import CONTINUED_NAME, PARTIAL_SUFFIX
@@ -164,34 +165,38 @@ def train_or_reuse(
     if done.is_file() and best.is_file():
         say(f"{what}: reused {run_dir}")
         return TrainedRun(variant, seed, run_dir, best, fp, reused=True)
-    record: dict[str, Any] = {"variant": variant.name, "seed": seed, "fingerprint": fp}
-    if (run_dir / CKPT_DIR / LAST_CKPT).is_file():
-        if (run_dir / CONTINUED_NAME).is_file():  # a continuation interrupted: still one
-            record["continued_from"] = (run_dir / CONTINUED_NAME).read_text().strip()
-        say(f"{what}: resuming the interrupted run {run_dir}")
-        resume(run_dir)
-    else:
-        if run_dir.exists():  # an attempt that stopped before its first checkpoint
-            shutil.rmtree(run_dir)
-        teacher_fp = teacher.fingerprint if teacher else None
-        earlier = find_continuation(
-            runs_root / variant.name, seed, to_dict(config), data_summary, teacher_fp, DONE_NAME
-        )
-        if earlier is None:
-            say(f"{what}: training {run_dir}")
-            train(config, run_dir)
-        else:
-            record["continued_from"] = earlier.source.name
-            source = f"{earlier.source} ({earlier.epochs_trained} epochs)"
-            if earlier.finished:  # its marker goes in with the copy: nothing left to resume
-                say(f"{what}: copied from {source}, which stopped where these settings stop")
-                _copy_run(earlier.source, run_dir, config, done=record)
-                return TrainedRun(variant, seed, run_dir, best, fp, reused=False)
-            say(f"{what}: continuing {source} with the new ceiling or patience")
-            _copy_run(earlier.source, run_dir, config, done=None)
+    with run_lock(run_dir):  # one process trains it; another may have finished it meanwhile
+        if done.is_file() and best.is_file():
+            say(f"{what}: reused {run_dir}, trained meanwhile by another process")
+            return TrainedRun(variant, seed, run_dir, best, fp, reused=True)
+        record: dict[str, Any] = {"variant": variant.name, "seed": seed, "fingerprint": fp}
+        if (run_dir / CKPT_DIR / LAST_CKPT).is_file():
+            if (run_dir / CONTINUED_NAME).is_file():  # a continuation interrupted: still one
+                record["continued_from"] = (run_dir / CONTINUED_NAME).read_text().strip()
+            say(f"{what}: resuming the interrupted run {run_dir}")
             resume(run_dir)
-    write_text(done, json.dumps(record, indent=2) + "\n")
-    return TrainedRun(variant, seed, run_dir, best, fp, reused=False)
+        else:
+            if run_dir.exists():  # an attempt that stopped before its first checkpoint
+                shutil.rmtree(run_dir)
+            teacher_fp = teacher.fingerprint if teacher else None
+            earlier = find_continuation(
+                runs_root / variant.name, seed, to_dict(config), data_summary, teacher_fp, DONE_NAME
+            )
+            if earlier is None:
+                say(f"{what}: training {run_dir}")
+                train(config, run_dir)
+            else:
+                record["continued_from"] = earlier.source.name
+                source = f"{earlier.source} ({earlier.epochs_trained} epochs)"
+                if earlier.finished:  # its marker goes in with the copy: nothing left to resume
+                    say(f"{what}: copied from {source}, which stopped where these settings stop")
+                    _copy_run(earlier.source, run_dir, config, done=record)
+                    return TrainedRun(variant, seed, run_dir, best, fp, reused=False)
+                say(f"{what}: continuing {source} with the new ceiling or patience")
+                _copy_run(earlier.source, run_dir, config, done=None)
+                resume(run_dir)
+        write_text(done, json.dumps(record, indent=2) + "\n")
+        return TrainedRun(variant, seed, run_dir, best, fp, reused=False)
 
 
 def _copy_run(source: Path, run_dir: Path, config: Any, *, done: dict[str, Any] | None) -> None:

@@ -279,6 +279,20 @@ OBSERVATION_INITIAL = register([observation_variant(t, "initial") for t in OBSER
 SWA_STRIDE_NAMES = register(swa_stride_variants())
 SWA_SIZE_NAMES = register(swa_size_variants())
 
+EXPERIMENT_MODELS: dict[str, tuple[str, ...]] = {
+    "overall": OVERALL,
+    "components": COMPONENTS,
+    "observation": OBSERVATION + OBSERVATION_INITIAL,
+    "missing": MISSING_MODELS,
+    "swa": SWA_STRIDE_NAMES + SWA_SIZE_NAMES,
+    "protocols": OVERALL,
+    "distillation": DISTILLATION,
+    "parametrisation": PARAMETRISATION,
+    "robustness": ROBUSTNESS,
+}
+"""The variants each experiment trains and evaluates (the teachers they need come with them:
+:func:`with_teachers`)."""
+
 
 def with_teachers(names: tuple[str, ...]) -> list[Variant]:
     """The variants ``names`` preceded by the teachers they need, each once, teachers first."""
