@@ -106,14 +106,18 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     parser.add_argument(
         "--train-only",
-        nargs="?",
-        const="",
-        default=None,
-        metavar="MODELS",
-        help="train (or reuse) the experiment's models, or only these (comma-separated, e.g. "
-        "student-none,student-F), for every seed, and stop without evaluating or writing "
-        "tables; several processes can so share one --out (each its own models or seeds), "
+        action="store_true",
+        help="train (or reuse) the experiment's models for every seed and stop, without "
+        "evaluating or writing tables; several processes can so share one --out (each its "
+        "own --models or --seeds; one that reaches a run another is training waits for it), "
         "and the experiment run without it afterwards reuses their runs",
+    )
+    parser.add_argument(
+        "--models",
+        default="",
+        metavar="NAMES",
+        help="with --train-only: only these of the experiment's models (comma-separated, "
+        "e.g. student-none,student-F) and the teachers they need",
     )
     parser.set_defaults(func=run)
 
@@ -184,9 +188,7 @@ def run(args: argparse.Namespace) -> int:
         + [part for value in args.settings for part in ("--set", value)]
         + [part for value in args.teacher_settings for part in ("--teacher-set", value)]
     )
-    train_only = None
-    if args.train_only is not None:
-        train_only = tuple(part.strip() for part in args.train_only.split(",") if part.strip())
+    models = tuple(part.strip() for part in args.models.split(",") if part.strip())
     written = run_experiment(
         args.name,
         data=args.data,
@@ -197,9 +199,10 @@ def run(args: argparse.Namespace) -> int:
         split=args.split,
         transfer_data=args.transfer_data,
         teacher=args.teacher,
-        train_only=train_only,
+        train_only=args.train_only,
+        models=models,
     )
-    if train_only is not None:
+    if args.train_only:
         print(f"hltp experiment {args.name}: trained (--train-only: no tables written)")
         return 0
     print(f"hltp experiment {args.name}: done")

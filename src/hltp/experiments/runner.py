@@ -30,12 +30,10 @@ from hltp.experiments import figures
 from hltp.experiments.runs import Schedule, TrainedRun, given_teacher, train_or_reuse
 from hltp.experiments.specs import (
     EXPERIMENT_MODELS,
-    MISSING_MODELS,
     MISSING_SETS,
     OBSERVATION,
     OBSERVATION_INITIAL,
     OBSERVATION_STEPS,
-    OVERALL,
     SWA_SIZE_NAMES,
     SWA_STRIDE_NAMES,
     TEACHER,
@@ -268,7 +266,7 @@ def overall(ctx: Context) -> list[Path]:
     runs = train_variants(ctx, EXPERIMENT_MODELS["overall"])
     rmse = Table("RMSE per horizon, most likely mode (Table II)", ["model"], RMSE_COLUMNS, unit="m")
     params = Table("Parameters (Table III)", ["model", "kind"], ["parameters"], decimals=0)
-    for name in OVERALL:
+    for name in EXPERIMENT_MODELS["overall"]:
         variant = VARIANTS[name]
         rmse.add([variant.label], [rmse_row(r) for r in variant_results(ctx, runs, name)])
         run = runs[(name, seeds_of(ctx, variant)[0])]
@@ -310,7 +308,7 @@ def protocols(ctx: Context) -> list[Path]:
     table = Table(
         "RMSE per horizon and evaluation protocol", ["model", "protocol"], RMSE_COLUMNS, unit="m"
     )
-    for name in OVERALL:
+    for name in EXPERIMENT_MODELS["protocols"]:
         results = variant_results(ctx, runs, name, modes=EVALUATION_MODES)
         for mode in (MOST_LIKELY, ORACLE, BEST_OF_9):
             table.add([VARIANTS[name].label, mode], [rmse_row(r, mode) for r in results])
@@ -335,7 +333,7 @@ def missing(ctx: Context) -> list[Path]:
         RMSE_COLUMNS,
         unit="m",
     )
-    for name in MISSING_MODELS:
+    for name in EXPERIMENT_MODELS["missing"]:
         variant = VARIANTS[name]
         table.add(
             [variant.label, "complete"], [rmse_row(r) for r in variant_results(ctx, runs, name)]
@@ -485,15 +483,17 @@ def run_experiment(
     split: str = "test",
     transfer_data: str | Path | None = None,
     teacher: str | Path | None = None,
-    train_only: Sequence[str] | None = None,
+    train_only: bool = False,
+    models: Sequence[str] = (),
 ) -> list[Path]:
     """Run the experiment ``name`` on the sample cache ``data``; returns the files written.
 
-    ``train_only``: train (or reuse) these of the experiment's models and their teachers for
-    every seed, and stop: nothing is evaluated or written. Empty: all of its models. So
-    several processes can share the training of one ``out`` (each its own models or seeds; a
-    run is trained by one process at a time, :mod:`hltp.experiments.run_lock`); the
-    experiment run without it afterwards reuses what they trained.
+    ``train_only``: train (or reuse) the experiment's models, or only ``models`` and the
+    teachers they need, for every seed, and stop: nothing is evaluated or written. So several
+    processes can share the training of one ``out`` (each its own models or seeds; a run is
+    trained by one process at a time, the others wait for it:
+    :mod:`hltp.experiments.run_lock`); the experiment run without it afterwards reuses what
+    they trained.
 
     ``transfer_data``: a second cache the trained models are also evaluated on (its split
     ``split``); only the experiments in :data:`TRANSFER_EXPERIMENTS` take one.
@@ -509,6 +509,9 @@ def run_experiment(
         raise ConfigError(f"unknown experiment {name!r}; experiments: {', '.join(EXPERIMENTS)}")
     if not seeds:
         raise ConfigError("--seeds: give at least one seed")
+    if models and not train_only:
+        raise ConfigError("--models: only with --train-only (the tables need every model)")
+    chosen = chosen_models(name, models, teacher_given=teacher is not None) if train_only else ()
     cache_dir = Path(data)
     cache = SampleCache.open(cache_dir)
     if split not in cache.summary.get("splits", {split: None}):
@@ -545,25 +548,31 @@ def run_experiment(
         transfer_dir=transfer_dir,
         teacher=given,
     )
-    if train_only is not None:
-        train_variants(ctx, chosen_models(name, train_only))
+    if train_only:
+        train_variants(ctx, chosen)
         return []
     return EXPERIMENTS[name](ctx)
 
 
-def chosen_models(name: str, wanted: Sequence[str]) -> tuple[str, ...]:
-    """The models of experiment ``name`` that ``--train-only`` names (all where ``wanted`` is
-    empty), checked against the experiment's models and the teachers they need.
+def chosen_models(
+    name: str, wanted: Sequence[str], *, teacher_given: bool = False
+) -> tuple[str, ...]:
+    """The models of experiment ``name`` that ``--train-only --models`` names (all of its
+    models where ``wanted`` is empty), checked against the models it trains and the teachers
+    they need.
 
     Raises:
-        ConfigError: a name that is not one of them.
+        ConfigError: a name that is not one of them, one with nothing to train (constant
+            velocity), or the teacher where one is given (``--teacher``).
     """
     models = EXPERIMENT_MODELS[name]
-    allowed = [v.name for v in with_teachers(models)]
+    allowed = [v.name for v in with_teachers(models) if v.trainable]
+    if teacher_given:
+        allowed = [n for n in allowed if n != TEACHER.name]
     unknown = [n for n in wanted if n not in allowed]
     if unknown:
         raise ConfigError(
-            f"--train-only: {', '.join(unknown)}: not a model of the {name} experiment "
-            f"(its models: {', '.join(allowed)})"
+            f"--models: {', '.join(unknown)}: not a model that the {name} experiment trains "
+            f"here (it trains: {', '.join(allowed)})"
         )
     return tuple(wanted) or models

@@ -165,7 +165,7 @@ def train_or_reuse(
     if done.is_file() and best.is_file():
         say(f"{what}: reused {run_dir}")
         return TrainedRun(variant, seed, run_dir, best, fp, reused=True)
-    with run_lock(run_dir):  # one process trains it; another may have finished it meanwhile
+    with run_lock(run_dir, on_wait=say):  # one process trains it; another may have finished it
         if done.is_file() and best.is_file():
             say(f"{what}: reused {run_dir}, trained meanwhile by another process")
             return TrainedRun(variant, seed, run_dir, best, fp, reused=True)
