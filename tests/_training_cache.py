@@ -51,6 +51,26 @@ TINY_TEACHER_FLAGS = [
 """``hltp train teacher`` overrides for a small teacher (a smoke run only)."""
 
 
+def quick_experiment_args(
+    name: str, cache: Path, out: Path, *extra: str, seeds: str = "0"
+) -> list[str]:
+    """``hltp experiment NAME`` arguments for a smoke run (``--quick``) on the CPU."""
+    return [
+        "experiment",
+        name,
+        "--data",
+        str(cache),
+        "--out",
+        str(out),
+        "--quick",
+        "--seeds",
+        seeds,
+        "--accelerator",
+        "cpu",
+        *extra,
+    ]
+
+
 def synthetic_tracks(seed: int = 0, vehicles: int = 45, seconds: float = 36.0) -> Tracks:
     """A small 3-lane recording with lane changes, braking and accelerating vehicles."""
     rng = np.random.default_rng(seed)

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from _training_cache import QUICK_TRAIN_FLAGS, TINY_TEACHER_FLAGS, make_cache
+from _training_cache import QUICK_TRAIN_FLAGS, TINY_TEACHER_FLAGS, make_cache, quick_experiment_args
 from hltp.cli.main import main
 from hltp.experiments.distillation import _notes, per_seed_rows
 from hltp.experiments.paired import (
@@ -190,22 +190,7 @@ def read_table(path: Path) -> pd.DataFrame:
 
 @pytest.mark.slow
 def test_distillation_quick_end_to_end(cache: Path, tmp_path: Path) -> None:
-    code = main(
-        [
-            "experiment",
-            "distillation",
-            "--data",
-            str(cache),
-            "--out",
-            str(tmp_path),
-            "--quick",
-            "--seeds",
-            "0,1",
-            "--accelerator",
-            "cpu",
-        ]
-    )
-    assert code == 0
+    assert main(distillation_args(cache, tmp_path)) == 0
     for name in ("distillation.md", "distillation.csv", "distillation_2.csv"):
         assert (tmp_path / name).is_file()
     assert (tmp_path / "distillation.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -281,20 +266,7 @@ def teacher_run(cache: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def distillation_args(cache: Path, out: Path, *extra: str) -> list[str]:
-    return [
-        "experiment",
-        "distillation",
-        "--data",
-        str(cache),
-        "--out",
-        str(out),
-        "--quick",
-        "--seeds",
-        "0,1",
-        "--accelerator",
-        "cpu",
-        *extra,
-    ]
+    return quick_experiment_args("distillation", cache, out, *extra, seeds="0,1")
 
 
 @pytest.mark.slow

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from _training_cache import make_cache
+from _training_cache import make_cache, quick_experiment_args
 from hltp.cli.main import main
 from hltp.errors import ConfigError
 from hltp.experiments.run_lock import lock_path, run_lock
@@ -150,20 +150,7 @@ def test_a_run_trained_meanwhile_by_another_process_is_reused(
 
 
 def _args(cache: Path, out: Path, *extra: str) -> list[str]:
-    return [
-        "experiment",
-        "distillation",
-        "--data",
-        str(cache),
-        "--out",
-        str(out),
-        "--quick",
-        "--seeds",
-        "0",
-        "--accelerator",
-        "cpu",
-        *extra,
-    ]
+    return quick_experiment_args("distillation", cache, out, *extra)
 
 
 @pytest.mark.slow

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from _training_cache import make_cache
+from _training_cache import make_cache, quick_experiment_args
 from hltp.cli.main import main
 from hltp.errors import ConfigError
 from hltp.experiments.runs import DONE_NAME, Schedule, fingerprint
@@ -50,21 +50,7 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def run_quick(name: str, cache: Path, out: Path) -> int:
-    return main(
-        [
-            "experiment",
-            name,
-            "--data",
-            str(cache),
-            "--out",
-            str(out),
-            "--quick",
-            "--seeds",
-            "0",
-            "--accelerator",
-            "cpu",
-        ]
-    )
+    return main(quick_experiment_args(name, cache, out))
 
 
 def read_table(path: Path) -> tuple[list[str], pd.DataFrame]:
