@@ -68,6 +68,12 @@ def test_resolution_order_yaml_then_set_then_flags(tmp_path: Path) -> None:
         ("loss.nll_beta=-0.1", "loss.nll_beta: must be in [0, 1]"),
         ("optim.betas=[0.9]", "optim.betas"),
         ("trainer.checkpoint_every_n_steps=-1", "trainer.checkpoint_every_n_steps: must be >= 0"),
+        (
+            "optim.restart_warmup_epochs=4",
+            "optim.restart_warmup_epochs: must be in [0, optim.restart_epochs=4)",
+        ),
+        ("optim.restart_warmup_epochs=-0.5", "optim.restart_warmup_epochs: must be in"),
+        ("optim.restart_warmup_epochs=.nan", "optim.restart_warmup_epochs: must be in"),
     ],
 )
 def test_bad_overrides_name_the_key(override: str, message: str) -> None:

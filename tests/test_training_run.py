@@ -119,6 +119,18 @@ def test_cosine_warm_restarts_from_1e3_towards_1e5_at_the_phase_switch(teacher_r
     assert lr[0] == pytest.approx(1e-3) and lr[3] == pytest.approx(1e-3)  # restart = NLL phase
 
 
+def test_a_warm_up_ramps_every_cycle_from_lr_min(cache: Path, tmp_path: Path) -> None:
+    config = resolve_config(
+        kind="teacher",
+        overrides=[*QUICK, *TINY_TEACHER, "optim.restart_warmup_epochs=0.5"],
+        flags={"data.cache": str(cache)},
+    )
+    lr = train_rows(train(config, tmp_path / "warm").run_dir)["lr"].to_numpy()
+    # 3 steps a cycle, round(0.5 * 3) = 2 of them the ramp: 1e-5, half-way, then 1e-3
+    one_cycle = [1e-5, 1e-5 + (1e-3 - 1e-5) / 2, 1e-3]
+    np.testing.assert_allclose(lr, one_cycle * 2, rtol=1e-6)
+
+
 def test_a_student_distils_from_the_teacher_checkpoint(
     teacher_run, cache: Path, tmp_path: Path
 ) -> None:

@@ -30,6 +30,7 @@ optim:                 # Adam + CosineAnnealingWarmRestarts, learning rate 1e-3 
   weight_decay: 0.0
   restart_epochs: 4    # first cosine cycle (T_0), stepped per batch
   restart_mult: 1      # T_mult
+  restart_warmup_epochs: 0.0   # linear warm-up from lr_min at the start of every cycle (0: none)
   grad_clip: 10.0      # gradient-norm clipping
 
 loss:

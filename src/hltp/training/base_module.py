@@ -3,7 +3,9 @@ validation.
 
 Schedule: epochs ``< loss.pretrain_epochs`` are the MSE-only pre-training phase, the rest the
 NLL + MSE multitask phase; Adam with CosineAnnealingWarmRestarts stepped per batch
-(``T_0 = optim.restart_epochs`` epochs, ``eta_min = optim.lr_min``), so with the default
+(``T_0 = optim.restart_epochs`` epochs, ``eta_min = optim.lr_min``; with
+``optim.restart_warmup_epochs > 0`` every cycle starts with a linear warm-up,
+:mod:`hltp.training.schedule`), so with the default
 ``restart_epochs == pretrain_epochs`` the learning rate restarts at ``optim.lr`` exactly when
 the NLL phase starts. The validation figures are those of :mod:`hltp.training.validation`.
 """
@@ -23,6 +25,7 @@ from hltp.samples.batch import SceneBatch
 from hltp.training.config import TrainConfig, from_dict, to_dict
 from hltp.training.losses import Phase, TrackLoss, TrackLossConfig
 from hltp.training.model_setup import build_training_model, model_history_steps
+from hltp.training.schedule import build_scheduler
 from hltp.training.validation import ValidationMetrics
 
 
@@ -132,11 +135,17 @@ class HltpModule(pl.LightningModule):
             weight_decay=optim.weight_decay,
         )
         steps_per_epoch = self._steps_per_epoch()
-        scheduler = torch.optim.lr_scheduler.CosineAnnealingWarmRestarts(
+        first_cycle_steps = max(1, optim.restart_epochs * steps_per_epoch)
+        warmup_steps = 0
+        if optim.restart_warmup_epochs > 0:
+            warmup_steps = round(optim.restart_warmup_epochs * steps_per_epoch)
+            warmup_steps = min(first_cycle_steps - 1, max(1, warmup_steps))
+        scheduler = build_scheduler(
             optimizer,
-            T_0=max(1, optim.restart_epochs * steps_per_epoch),
-            T_mult=optim.restart_mult,
-            eta_min=optim.lr_min,
+            lr_min=optim.lr_min,
+            first_cycle_steps=first_cycle_steps,
+            cycle_mult=optim.restart_mult,
+            warmup_steps=warmup_steps,
         )
         return {
             "optimizer": optimizer,

@@ -104,6 +104,9 @@ class OptimSection:
         weight_decay: Adam's L2 weight decay.
         restart_epochs: length of the first cosine cycle in epochs (``T_0``, stepped per batch).
         restart_mult: cycle length multiplier (``T_mult``, an integer >= 1).
+        restart_warmup_epochs: linear warm-up from ``lr_min`` to ``lr`` at the start of every
+            cycle, in epochs (``0 <= value < restart_epochs``); 0 restarts at ``lr`` directly
+            (:mod:`hltp.training.schedule`).
         grad_clip: gradient norm clipping value (0 disables).
     """
 
@@ -113,6 +116,7 @@ class OptimSection:
     weight_decay: float = 0.0
     restart_epochs: int = 4
     restart_mult: int = 1
+    restart_warmup_epochs: float = 0.0
     grad_clip: float = 10.0
 
 
@@ -441,6 +445,12 @@ def validate(config: TrainConfig) -> None:
     if not 0.0 <= config.optim.lr_min <= config.optim.lr:  # NaN fails too
         raise ConfigError(
             f"optim.lr_min: must be in [0, optim.lr={config.optim.lr}], got {config.optim.lr_min}"
+        )
+    warmup = config.optim.restart_warmup_epochs
+    if not 0.0 <= warmup < config.optim.restart_epochs:  # NaN fails too
+        raise ConfigError(
+            f"optim.restart_warmup_epochs: must be in [0, optim.restart_epochs="
+            f"{config.optim.restart_epochs}), got {warmup}"
         )
     if not 0.0 < config.loss.rho_max < 1.0:
         raise ConfigError(f"loss.rho_max: must be in (0, 1), got {config.loss.rho_max}")
