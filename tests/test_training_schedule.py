@@ -73,7 +73,7 @@ def test_without_warm_up_it_is_pytorchs_cosine_annealing_warm_restarts(mult: int
         reference.step()
 
 
-def test_no_warm_up_keeps_pytorchs_scheduler_and_its_state() -> None:
+def test_no_warm_up_keeps_pytorchs_own_scheduler() -> None:
     optimizer = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=1e-3)
     scheduler = build_scheduler(
         optimizer, lr_min=1e-5, first_cycle_steps=6, cycle_mult=1, warmup_steps=0
